@@ -1,0 +1,1 @@
+//! Initializers: how the first model's data is gathered. (being written)
