@@ -65,3 +65,179 @@ impl Transitions {
         }
     }
 }
+
+/// The arrays of a set of trajectories in the layout `mbns rollout` writes:
+/// `states (N, H+1, obs)`, `actions (N, H, act)`, `lengths (N,)`, `params (N, P)`, `bd (N, bd)`.
+pub fn trajectory_arrays(tr: &Trajectories) -> Vec<(&'static str, npz::Array)> {
+    use npz::Array;
+    vec![
+        (
+            "states",
+            Array::f64(&[tr.n, tr.horizon + 1, tr.obs_dim], tr.states.clone()),
+        ),
+        (
+            "actions",
+            Array::f64(&[tr.n, tr.horizon, tr.act_dim], tr.actions.clone()),
+        ),
+        (
+            "lengths",
+            Array::i64(&[tr.n], tr.lengths.iter().map(|&l| l as i64).collect()),
+        ),
+        ("params", Array::f64(&[tr.n, tr.n_params], tr.params.clone())),
+        ("bd", Array::f64(&[tr.n, tr.bd_dim], tr.bd.clone())),
+    ]
+}
+
+/// The arrays of a set of transitions, as `mbns gather` writes them.
+pub fn transition_arrays(d: &Transitions) -> Vec<(&'static str, npz::Array)> {
+    use npz::Array;
+    let n = d.len();
+    vec![
+        ("obs", Array::f64(&[n, d.obs_dim], d.obs.clone())),
+        ("act", Array::f64(&[n, d.act_dim], d.act.clone())),
+        ("next_obs", Array::f64(&[n, d.obs_dim], d.next_obs.clone())),
+        (
+            "episode",
+            Array::i64(&[n], d.episode.iter().map(|&e| e as i64).collect()),
+        ),
+        (
+            "lengths",
+            Array::i64(&[d.lengths.len()], d.lengths.iter().map(|&e| e as i64).collect()),
+        ),
+    ]
+}
+
+/// Reads transitions (`obs`, `act`, `next_obs`, optionally `episode` and `lengths`) from an npz,
+/// checking shapes and that every value is finite.
+pub fn read_transitions(path: impl AsRef<std::path::Path>) -> crate::Result<Transitions> {
+    let path = path.as_ref();
+    let f = npz::Npz::read(path)?;
+    let bad = |msg: String| crate::Error::bad_file(path, msg);
+    let (so, obs) = f.floats_nd("obs", 2)?;
+    let (sa, act) = f.floats_nd("act", 2)?;
+    let (sn, next_obs) = f.floats_nd("next_obs", 2)?;
+    let n = so[0];
+    if sa[0] != n || sn != so {
+        return Err(bad(format!(
+            "obs {so:?}, act {sa:?} and next_obs {sn:?} do not match"
+        )));
+    }
+    for (name, v, w) in [
+        ("obs", &obs, so[1]),
+        ("act", &act, sa[1]),
+        ("next_obs", &next_obs, sn[1]),
+    ] {
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(bad(format!(
+                "'{name}' row {} column {} is {} (must be finite)",
+                i / w,
+                i % w,
+                v[i]
+            )));
+        }
+    }
+    let episode: Vec<u64> = if f.has("episode") {
+        let (_, e) = f.ints("episode")?;
+        if e.len() != n || e.iter().any(|&x| x < 0) {
+            return Err(bad(
+                "'episode' must hold one non-negative index per transition".into()
+            ));
+        }
+        e.into_iter().map(|x| x as u64).collect()
+    } else {
+        vec![0; n]
+    };
+    let lengths: Vec<u64> = if f.has("lengths") {
+        let (_, l) = f.ints("lengths")?;
+        l.into_iter().map(|x| x.max(0) as u64).collect()
+    } else {
+        vec![n as u64]
+    };
+    Ok(Transitions {
+        obs_dim: so[1],
+        act_dim: sa[1],
+        obs,
+        act,
+        next_obs,
+        episode,
+        lengths,
+    })
+}
+
+/// Reads test trajectories: `params` plus either `states` (rollout layout, `(N, H+1, obs)`) or
+/// `examples` (the reference study's layout, `(N, H, obs)`), both NaN after the end.
+///
+/// Returns `(params (N×P), states (N × T × obs) NaN-padded, T, obs_dim, lengths)` where
+/// `lengths[i]` is the number of valid states of trajectory `i` minus one (steps).
+pub struct TestTrajectories {
+    pub n: usize,
+    pub n_params: usize,
+    /// Number of state slots per trajectory.
+    pub slots: usize,
+    pub obs_dim: usize,
+    pub params: Vec<f64>,
+    pub states: Vec<f64>,
+    /// Steps in each trajectory (valid states minus one).
+    pub steps: Vec<usize>,
+}
+
+impl TestTrajectories {
+    /// States of trajectory `i`, `slots × obs_dim`.
+    pub fn states_of(&self, i: usize) -> &[f64] {
+        let s = self.slots * self.obs_dim;
+        &self.states[i * s..(i + 1) * s]
+    }
+    /// Parameters of trajectory `i`.
+    pub fn params_of(&self, i: usize) -> &[f64] {
+        &self.params[i * self.n_params..(i + 1) * self.n_params]
+    }
+
+    /// Reads test trajectories from `path`.
+    pub fn read(path: impl AsRef<std::path::Path>) -> crate::Result<Self> {
+        let path = path.as_ref();
+        let f = npz::Npz::read(path)?;
+        let bad = |msg: String| crate::Error::bad_file(path, msg);
+        let (sp, params) = f.floats_nd("params", 2)?;
+        let name = if f.has("states") {
+            "states"
+        } else if f.has("examples") {
+            "examples"
+        } else {
+            return Err(bad(
+                "needs an array 'states' (rollout layout) or 'examples' (study layout)".into(),
+            ));
+        };
+        let (ss, states) = f.floats_nd(name, 3)?;
+        if ss[0] != sp[0] {
+            return Err(bad(format!(
+                "'params' has {} rows but '{name}' has {}",
+                sp[0], ss[0]
+            )));
+        }
+        if let Some(i) = params.iter().position(|x| !x.is_finite()) {
+            return Err(bad(format!("'params' row {} is not finite", i / sp[1])));
+        }
+        let (n, slots, o) = (ss[0], ss[1], ss[2]);
+        let mut steps = Vec::with_capacity(n);
+        for i in 0..n {
+            let s = &states[i * slots * o..(i + 1) * slots * o];
+            let valid = s
+                .chunks_exact(o)
+                .take_while(|r| r.iter().all(|x| x.is_finite()))
+                .count();
+            if valid == 0 {
+                return Err(bad(format!("trajectory {i} has no finite first state")));
+            }
+            steps.push(valid - 1);
+        }
+        Ok(Self {
+            n,
+            n_params: sp[1],
+            slots,
+            obs_dim: o,
+            params,
+            states,
+            steps,
+        })
+    }
+}

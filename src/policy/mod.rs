@@ -55,29 +55,34 @@ impl Controller {
         let (b0, rest) = rest.split_at(h);
         let (b1, b2) = rest.split_at(h);
 
+        // Each output accumulates over its inputs in input order (as numpy's row-vector matmul
+        // does); looping outputs innermost keeps that order while letting the adds vectorise.
         let mut h1 = [0.0f64; HIDDEN];
+        for (i, &x) in obs.iter().enumerate() {
+            for (acc, &w) in h1.iter_mut().zip(&w0[i * h..(i + 1) * h]) {
+                *acc += x * w;
+            }
+        }
+        for (acc, &b) in h1.iter_mut().zip(b0) {
+            *acc = sigmoid(*acc + b);
+        }
         let mut h2 = [0.0f64; HIDDEN];
-        // x @ W0 accumulated in the order numpy's matmul would for a row vector: over inputs.
-        for (j, h1j) in h1.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for i in 0..o {
-                s += obs[i] * w0[i * h + j];
+        for (i, &x) in h1.iter().enumerate() {
+            for (acc, &w) in h2.iter_mut().zip(&w1[i * h..(i + 1) * h]) {
+                *acc += x * w;
             }
-            *h1j = sigmoid(s + b0[j]);
         }
-        for (j, h2j) in h2.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for i in 0..h {
-                s += h1[i] * w1[i * h + j];
-            }
-            *h2j = sigmoid(s + b1[j]);
+        for (acc, &b) in h2.iter_mut().zip(b1) {
+            *acc = sigmoid(*acc + b);
         }
-        for (j, aj) in action.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for i in 0..h {
-                s += h2[i] * w2[i * a + j];
+        action.fill(0.0);
+        for (i, &x) in h2.iter().enumerate() {
+            for (acc, &w) in action.iter_mut().zip(&w2[i * a..(i + 1) * a]) {
+                *acc += x * w;
             }
-            *aj = (s + b2[j]).tanh();
+        }
+        for (acc, &b) in action.iter_mut().zip(b2) {
+            *acc = (*acc + b).tanh();
         }
     }
 
