@@ -13,6 +13,7 @@ fn target(quiet: bool) -> ProgressDrawTarget {
 }
 
 /// A bar of `len` steps with a message and an ETA.
+#[allow(dead_code)]
 pub fn bar(quiet: bool, len: u64, msg: &str) -> ProgressBar {
     let pb = ProgressBar::with_draw_target(Some(len), target(quiet));
     pb.set_style(

@@ -94,14 +94,17 @@ impl Array {
 }
 
 /// The arrays of an `.npz` file (or the single array of an `.npy`, named `arr_0`), by name.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Npz {
     pub path: PathBuf,
     pub arrays: BTreeMap<String, Array>,
+    /// Arrays present but unreadable (an unsupported dtype): an error only if asked for.
+    unreadable: BTreeMap<String, String>,
 }
 
-fn read_npy<R: Read>(npy: npyz::NpyFile<R>, path: &Path, name: &str) -> Result<Array> {
-    let bad = |msg: String| Error::bad_file(path, format!("array '{name}': {msg}"));
+/// Reads one array; the error is a message naming the array (the caller adds the file).
+fn read_npy<R: Read>(npy: npyz::NpyFile<R>, name: &str) -> Result<Array, String> {
+    let bad = |msg: String| format!("array '{name}': {msg}");
     let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
     let fortran = matches!(npy.order(), npyz::Order::Fortran);
     let ts = match npy.dtype() {
@@ -113,8 +116,14 @@ fn read_npy<R: Read>(npy: npyz::NpyFile<R>, path: &Path, name: &str) -> Result<A
     let data = match (ts.type_char(), size) {
         (TypeChar::Float, 8) => Data::F64(npy.into_vec::<f64>().map_err(io)?),
         (TypeChar::Float, 4) => Data::F32(npy.into_vec::<f32>().map_err(io)?),
-        (TypeChar::Int, _) => Data::I64(npy.into_vec::<i64>().map_err(io)?),
-        (TypeChar::Uint, _) => Data::U64(npy.into_vec::<u64>().map_err(io)?),
+        (TypeChar::Int, 8) => Data::I64(npy.into_vec::<i64>().map_err(io)?),
+        (TypeChar::Int, 4) => Data::I64(widen(npy.into_vec::<i32>().map_err(io)?)),
+        (TypeChar::Int, 2) => Data::I64(widen(npy.into_vec::<i16>().map_err(io)?)),
+        (TypeChar::Int, 1) => Data::I64(widen(npy.into_vec::<i8>().map_err(io)?)),
+        (TypeChar::Uint, 8) => Data::U64(npy.into_vec::<u64>().map_err(io)?),
+        (TypeChar::Uint, 4) => Data::U64(widen(npy.into_vec::<u32>().map_err(io)?)),
+        (TypeChar::Uint, 2) => Data::U64(widen(npy.into_vec::<u16>().map_err(io)?)),
+        (TypeChar::Uint, 1) => Data::U64(widen(npy.into_vec::<u8>().map_err(io)?)),
         (TypeChar::Bool, _) => Data::I64(
             npy.into_vec::<bool>()
                 .map_err(io)?
@@ -151,6 +160,10 @@ impl Array {
             Data::Str(v) => v.len(),
         }
     }
+}
+
+fn widen<T: Copy, U: From<T>>(v: Vec<T>) -> Vec<U> {
+    v.into_iter().map(U::from).collect()
 }
 
 /// Reorders a Fortran-order array's data into C order.
@@ -199,10 +212,14 @@ impl Npz {
         let n = read_up_to(&mut file, &mut magic).map_err(|e| Error::io(path, e))?;
         file.rewind().map_err(|e| Error::io(path, e))?;
         let mut arrays = BTreeMap::new();
+        let mut unreadable = BTreeMap::new();
         if n >= 6 && &magic == b"\x93NUMPY" {
             let npy = npyz::NpyFile::new(io::BufReader::new(file))
                 .map_err(|e| Error::bad_file(path, format!("not a valid .npy file: {e}")))?;
-            arrays.insert("arr_0".to_string(), read_npy(npy, path, "arr_0")?);
+            arrays.insert(
+                "arr_0".to_string(),
+                read_npy(npy, "arr_0").map_err(|e| Error::bad_file(path, e))?,
+            );
         } else if n >= 4 && (magic[..4] == *b"PK\x03\x04" || magic[..4] == *b"PK\x05\x06") {
             let mut npz = npyz::npz::NpzArchive::new(io::BufReader::new(file))
                 .map_err(|e| Error::bad_file(path, format!("not a valid .npz archive: {e}")))?;
@@ -212,8 +229,14 @@ impl Npz {
                     .by_name(&name)
                     .map_err(|e| Error::bad_file(path, format!("array '{name}': {e}")))?
                     .ok_or_else(|| Error::bad_file(path, format!("array '{name}' is missing")))?;
-                let arr = read_npy(npy, path, &name)?;
-                arrays.insert(name, arr);
+                match read_npy(npy, &name) {
+                    Ok(arr) => {
+                        arrays.insert(name, arr);
+                    }
+                    Err(e) => {
+                        unreadable.insert(name, e);
+                    }
+                }
             }
         } else {
             return Err(Error::bad_file(path, "neither an .npy nor an .npz file"));
@@ -221,11 +244,15 @@ impl Npz {
         Ok(Self {
             path: path.to_path_buf(),
             arrays,
+            unreadable,
         })
     }
 
     /// The array `name`, or an error naming the file and the array.
     pub fn get(&self, name: &str) -> Result<&Array> {
+        if let Some(e) = self.unreadable.get(name) {
+            return Err(Error::bad_file(&self.path, e.clone()));
+        }
         self.arrays.get(name).ok_or_else(|| {
             let have: Vec<&str> = self.arrays.keys().map(String::as_str).collect();
             Error::bad_file(
@@ -237,7 +264,7 @@ impl Npz {
 
     /// True if the archive holds `name`.
     pub fn has(&self, name: &str) -> bool {
-        self.arrays.contains_key(name)
+        self.arrays.contains_key(name) || self.unreadable.contains_key(name)
     }
 
     /// A floating-point array as f64 (float32 is widened), with its shape. Integer data is an error.
