@@ -8,6 +8,7 @@ pub mod cli;
 pub mod data;
 pub mod env;
 pub mod error;
+pub mod eval;
 pub mod init;
 pub mod policy;
 pub mod rng;

@@ -1,0 +1,388 @@
+//! The study's prediction errors: how well a dynamics model predicts real trajectories of
+//! controllers, when the controller runs closed loop on the model's own predictions.
+//!
+//! For a test trajectory `s_0..s_T` of controller `pi`:
+//! - n-step error (n = 1, 20): from every real `s_t` with `t + n <= T`, run `pi` on the model for
+//!   `n` steps; the per-dimension absolute error `|s_hat_{t+n} - s_{t+n}|`, pooled over dimensions,
+//!   start times and trajectories.
+//! - full-horizon error: one rollout from `s_0` for `T` steps; the Euclidean norm of
+//!   `s_hat_T - s_T`, one value per trajectory.
+//!
+//! All start states of all trajectories go through the model as one batch per step.
+
+use crate::data::TestTrajectories;
+use crate::policy::Controller;
+use crate::{Error, Result};
+
+/// One step of a dynamics model for a batch of `B` states: `next = f(obs, act)`, all row-major.
+pub trait StepModel {
+    fn obs_dim(&self) -> usize;
+    fn act_dim(&self) -> usize;
+    /// Predicts `next` (`B × obs_dim`) from `obs` (`B × obs_dim`) and `act` (`B × act_dim`).
+    fn step(&mut self, obs: &[f64], act: &[f64], next: &mut [f64]);
+}
+
+/// Mean, standard deviation (population), median and count of a sample.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Stats {
+    pub mean: f64,
+    pub std: f64,
+    pub median: f64,
+    pub count: usize,
+}
+
+impl Stats {
+    /// Statistics of `xs` (NaN if empty). Summed in order, so the result is reproducible.
+    pub fn of(xs: &[f64]) -> Self {
+        let n = xs.len();
+        if n == 0 {
+            return Self {
+                mean: f64::NAN,
+                std: f64::NAN,
+                median: f64::NAN,
+                count: 0,
+            };
+        }
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n as f64;
+        let mut v = xs.to_vec();
+        v.sort_by(f64::total_cmp);
+        let median = if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            0.5 * (v[n / 2 - 1] + v[n / 2])
+        };
+        Self {
+            mean,
+            std: var.sqrt(),
+            median,
+            count: n,
+        }
+    }
+}
+
+/// Errors at one horizon.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HorizonError {
+    /// `"1"`, `"20"` or `"full"`.
+    pub horizon: String,
+    /// Over every pooled value (absolute per-dimension errors for n-step, norms for full).
+    pub stats: Stats,
+    /// Mean absolute error per state dimension.
+    pub per_dim: Vec<f64>,
+}
+
+/// Everything `mbns eval` reports.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictionErrors {
+    pub horizons: Vec<HorizonError>,
+    pub trajectories: usize,
+    /// Mean over trajectories of `|s_hat_t - s_t|` (Euclidean) along the full-horizon rollout, for
+    /// `t = 0..=T_max`; NaN where no trajectory is that long.
+    pub along: Vec<f64>,
+    /// Per-trajectory full-horizon errors.
+    pub full_per_trajectory: Vec<f64>,
+}
+
+impl PredictionErrors {
+    /// The `--json` form: `{"horizons": [{"horizon", "mean", "std", "median"}...], "trajectories": N}`.
+    pub fn to_json(&self) -> serde_json::Value {
+        let hs: Vec<_> = self
+            .horizons
+            .iter()
+            .map(|h| {
+                serde_json::json!({
+                    "horizon": h.horizon, "mean": h.stats.mean, "std": h.stats.std,
+                    "median": h.stats.median, "count": h.stats.count,
+                })
+            })
+            .collect();
+        serde_json::json!({"horizons": hs, "trajectories": self.trajectories})
+    }
+}
+
+/// Runs `B` controllers closed loop on `model` for `steps` steps from `start` (`B × obs`).
+/// Rollout `b` uses row `rows[b]` of `params`. Calls `visit(step, b, state)` for every new state.
+#[allow(clippy::too_many_arguments)]
+fn closed_loop(
+    model: &mut dyn StepModel,
+    ctrl: &Controller,
+    params: &[f64],
+    rows: &[usize],
+    start: &[f64],
+    steps: usize,
+    mut visit: impl FnMut(usize, usize, &[f64]),
+) {
+    let (o, a) = (ctrl.obs_dim, ctrl.act_dim);
+    let b = start.len() / o;
+    let mut s = start.to_vec();
+    let mut next = vec![0.0; b * o];
+    let mut act = vec![0.0; b * a];
+    for k in 0..steps {
+        for i in 0..b {
+            let p = ctrl.n_params();
+            ctrl.act(
+                &params[rows[i] * p..(rows[i] + 1) * p],
+                &s[i * o..(i + 1) * o],
+                &mut act[i * a..(i + 1) * a],
+            );
+        }
+        model.step(&s, &act, &mut next);
+        std::mem::swap(&mut s, &mut next);
+        for i in 0..b {
+            visit(k + 1, i, &s[i * o..(i + 1) * o]);
+        }
+    }
+}
+
+/// Largest batch of rollouts sent through the model at once (bounds memory, not results).
+const MAX_BATCH: usize = 8192;
+
+/// The study's prediction errors of `model` on `test`, at horizons `ns` (e.g. `[1, 20]`) and full.
+pub fn prediction_errors(
+    model: &mut dyn StepModel,
+    test: &TestTrajectories,
+    ns: &[usize],
+) -> Result<PredictionErrors> {
+    let (o, a) = (model.obs_dim(), model.act_dim());
+    if test.obs_dim != o {
+        return Err(Error::invalid(
+            "trajectories",
+            format!(
+                "states have {} dimensions but the model predicts {o}",
+                test.obs_dim
+            ),
+        ));
+    }
+    let ctrl = Controller::new(o, a);
+    if test.n_params != ctrl.n_params() {
+        return Err(Error::invalid(
+            "trajectories",
+            format!(
+                "params have {} columns but the controller has {}",
+                test.n_params,
+                ctrl.n_params()
+            ),
+        ));
+    }
+    let mut horizons = vec![];
+    for &n in ns {
+        // Every (trajectory, start time) with t + n <= T.
+        let starts: Vec<(usize, usize)> = (0..test.n)
+            .flat_map(|i| {
+                (0..=test.steps[i])
+                    .filter(move |&t| t + n <= test.steps[i])
+                    .map(move |t| (i, t))
+            })
+            .collect();
+        let mut abs = Vec::with_capacity(starts.len() * o);
+        let mut per_dim = vec![0.0; o];
+        for chunk in starts.chunks(MAX_BATCH) {
+            let mut start = Vec::with_capacity(chunk.len() * o);
+            for &(i, t) in chunk {
+                start.extend_from_slice(&test.states_of(i)[t * o..(t + 1) * o]);
+            }
+            let rows: Vec<usize> = chunk.iter().map(|&(i, _)| i).collect();
+            let mut last = vec![0.0; chunk.len() * o];
+            closed_loop(model, &ctrl, &test.params, &rows, &start, n, |k, b, s| {
+                if k == n {
+                    last[b * o..(b + 1) * o].copy_from_slice(s);
+                }
+            });
+            for (b, &(i, t)) in chunk.iter().enumerate() {
+                let real = &test.states_of(i)[(t + n) * o..(t + n + 1) * o];
+                for d in 0..o {
+                    let e = (last[b * o + d] - real[d]).abs();
+                    abs.push(e);
+                    per_dim[d] += e;
+                }
+            }
+        }
+        let count = starts.len().max(1) as f64;
+        per_dim.iter_mut().for_each(|x| *x /= count);
+        horizons.push(HorizonError {
+            horizon: n.to_string(),
+            stats: Stats::of(&abs),
+            per_dim,
+        });
+    }
+
+    // Full horizon: every trajectory from its reset state for its own length.
+    let t_max = test.steps.iter().copied().max().unwrap_or(0);
+    let mut start = Vec::with_capacity(test.n * o);
+    for i in 0..test.n {
+        start.extend_from_slice(&test.states_of(i)[..o]);
+    }
+    let mut full = vec![f64::NAN; test.n];
+    let mut full_dim = vec![0.0; o];
+    let mut along_sum = vec![0.0; t_max + 1];
+    let mut along_cnt = vec![0usize; t_max + 1];
+    along_cnt[0] = test.n;
+    let rows: Vec<usize> = (0..test.n).collect();
+    closed_loop(model, &ctrl, &test.params, &rows, &start, t_max, |k, b, s| {
+        if k > test.steps[b] {
+            return;
+        }
+        let real = &test.states_of(b)[k * o..(k + 1) * o];
+        let norm = s
+            .iter()
+            .zip(real)
+            .map(|(p, r)| (p - r) * (p - r))
+            .sum::<f64>()
+            .sqrt();
+        along_sum[k] += norm;
+        along_cnt[k] += 1;
+        if k == test.steps[b] {
+            full[b] = norm;
+            for d in 0..o {
+                full_dim[d] += (s[d] - real[d]).abs();
+            }
+        }
+    });
+    for (i, f) in full.iter_mut().enumerate() {
+        if test.steps[i] == 0 {
+            *f = 0.0;
+        }
+    }
+    full_dim.iter_mut().for_each(|x| *x /= test.n.max(1) as f64);
+    let along = along_sum
+        .iter()
+        .zip(&along_cnt)
+        .map(|(s, &c)| if c > 0 { s / c as f64 } else { f64::NAN })
+        .collect();
+    horizons.push(HorizonError {
+        horizon: "full".into(),
+        stats: Stats::of(&full),
+        per_dim: full_dim,
+    });
+    Ok(PredictionErrors {
+        horizons,
+        trajectories: test.n,
+        along,
+        full_per_trajectory: full,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `s' = s + c*a[0]` in every dimension (a simple deterministic system), optionally biased.
+    struct Drift {
+        o: usize,
+        a: usize,
+        bias: f64,
+    }
+    impl StepModel for Drift {
+        fn obs_dim(&self) -> usize {
+            self.o
+        }
+        fn act_dim(&self) -> usize {
+            self.a
+        }
+        fn step(&mut self, obs: &[f64], act: &[f64], next: &mut [f64]) {
+            for i in 0..obs.len() / self.o {
+                for d in 0..self.o {
+                    next[i * self.o + d] = obs[i * self.o + d] + 0.1 * act[i * self.a] + self.bias;
+                }
+            }
+        }
+    }
+
+    fn test_set(model: &mut Drift, lens: &[usize]) -> TestTrajectories {
+        let ctrl = Controller::new(model.o, model.a);
+        let p = ctrl.n_params();
+        let slots = 31;
+        let n = lens.len();
+        let params: Vec<f64> = (0..n * p)
+            .map(|i| ((i * 7919) % 1000) as f64 / 100.0 - 5.0)
+            .collect();
+        let mut states = vec![f64::NAN; n * slots * model.o];
+        let mut truth = Drift { bias: 0.0, ..*model };
+        for (i, &len) in lens.iter().enumerate() {
+            let mut s = vec![0.5; model.o];
+            let base = i * slots * model.o;
+            states[base..base + model.o].copy_from_slice(&s);
+            for t in 0..len {
+                let mut act = vec![0.0; model.a];
+                ctrl.act(&params[i * p..(i + 1) * p], &s, &mut act);
+                let mut nx = vec![0.0; model.o];
+                truth.step(&s, &act, &mut nx);
+                s = nx;
+                states[base + (t + 1) * model.o..base + (t + 2) * model.o].copy_from_slice(&s);
+            }
+        }
+        TestTrajectories {
+            n,
+            n_params: p,
+            slots,
+            obs_dim: model.o,
+            params,
+            states,
+            steps: lens.to_vec(),
+        }
+    }
+
+    #[test]
+    fn a_perfect_model_has_zero_error() {
+        let mut m = Drift {
+            o: 3,
+            a: 2,
+            bias: 0.0,
+        };
+        let t = test_set(&mut m, &[30, 25, 7]);
+        let e = prediction_errors(&mut m, &t, &[1, 20]).unwrap();
+        assert_eq!(e.horizons.len(), 3);
+        for h in &e.horizons {
+            assert_eq!(h.stats.mean, 0.0, "{}", h.horizon);
+        }
+        // 1-step: (30 + 25 + 7) starts × 3 dims; 20-step: (11 + 6 + 0) starts × 3 dims.
+        assert_eq!(e.horizons[0].stats.count, 62 * 3);
+        assert_eq!(e.horizons[1].stats.count, 17 * 3);
+        assert_eq!(e.horizons[2].stats.count, 3);
+    }
+
+    #[test]
+    fn a_biased_model_has_the_expected_errors() {
+        // The model adds a constant bias b to the true next state. From a real state the
+        // controller sees the true state, so the 1-step error is exactly b in every dimension.
+        let b = 1e-3;
+        let mut m = Drift { o: 2, a: 1, bias: b };
+        let t = test_set(&mut m, &[30]);
+        let e = prediction_errors(&mut m, &t, &[1]).unwrap();
+        // One step from a real state: the error is exactly the bias (to round-off).
+        assert!(
+            (e.horizons[0].stats.mean - b).abs() < 1e-12,
+            "{:?}",
+            e.horizons[0]
+        );
+        assert!(e.horizons[0].stats.std < 1e-12);
+        // Along the full rollout the error grows from 0.
+        assert_eq!(e.along[0], 0.0);
+        assert!(e.along[30] > e.along[1]);
+    }
+
+    #[test]
+    fn stats_by_hand() {
+        let s = Stats::of(&[1.0, 2.0, 3.0, 10.0]);
+        assert_eq!(s.mean, 4.0);
+        assert_eq!(s.median, 2.5);
+        assert!((s.std - (((9.0 + 4.0 + 1.0 + 36.0) / 4.0) as f64).sqrt()).abs() < 1e-15);
+    }
+
+    #[test]
+    fn wrong_width_is_an_error() {
+        let mut m = Drift {
+            o: 3,
+            a: 2,
+            bias: 0.0,
+        };
+        let t = test_set(&mut m, &[5]);
+        let mut other = Drift {
+            o: 4,
+            a: 2,
+            bias: 0.0,
+        };
+        assert!(prediction_errors(&mut other, &t, &[1]).is_err());
+    }
+}
