@@ -367,7 +367,7 @@ mod tests {
         let s = Stats::of(&[1.0, 2.0, 3.0, 10.0]);
         assert_eq!(s.mean, 4.0);
         assert_eq!(s.median, 2.5);
-        assert!((s.std - (((9.0 + 4.0 + 1.0 + 36.0) / 4.0) as f64).sqrt()).abs() < 1e-15);
+        assert!((s.std - (12.5f64).sqrt()).abs() < 1e-15);
     }
 
     #[test]
