@@ -14,12 +14,13 @@ use crate::data::TestTrajectories;
 use crate::policy::Controller;
 use crate::{Error, Result};
 
-/// One step of a dynamics model for a batch of `B` states: `next = f(obs, act)`, all row-major.
-pub trait StepModel {
+/// A dynamics model that rolls controllers out closed loop on its own predictions.
+pub trait ClosedLoop {
     fn obs_dim(&self) -> usize;
     fn act_dim(&self) -> usize;
-    /// Predicts `next` (`B × obs_dim`) from `obs` (`B × obs_dim`) and `act` (`B × act_dim`).
-    fn step(&mut self, obs: &[f64], act: &[f64], next: &mut [f64]);
+    /// Rolls out row `b` of `params` (`B × P`) from row `b` of `init` (`B × obs`) for `steps`
+    /// steps, writing every state, the initial one first, into `traj` (`B × (steps+1) × obs`).
+    fn rollout(&self, params: &[f64], init: &[f64], steps: usize, traj: &mut [f64]);
 }
 
 /// Mean, standard deviation (population), median and count of a sample.
@@ -101,46 +102,12 @@ impl PredictionErrors {
     }
 }
 
-/// Runs `B` controllers closed loop on `model` for `steps` steps from `start` (`B × obs`).
-/// Rollout `b` uses row `rows[b]` of `params`. Calls `visit(step, b, state)` for every new state.
-#[allow(clippy::too_many_arguments)]
-fn closed_loop(
-    model: &mut dyn StepModel,
-    ctrl: &Controller,
-    params: &[f64],
-    rows: &[usize],
-    start: &[f64],
-    steps: usize,
-    mut visit: impl FnMut(usize, usize, &[f64]),
-) {
-    let (o, a) = (ctrl.obs_dim, ctrl.act_dim);
-    let b = start.len() / o;
-    let mut s = start.to_vec();
-    let mut next = vec![0.0; b * o];
-    let mut act = vec![0.0; b * a];
-    for k in 0..steps {
-        for i in 0..b {
-            let p = ctrl.n_params();
-            ctrl.act(
-                &params[rows[i] * p..(rows[i] + 1) * p],
-                &s[i * o..(i + 1) * o],
-                &mut act[i * a..(i + 1) * a],
-            );
-        }
-        model.step(&s, &act, &mut next);
-        std::mem::swap(&mut s, &mut next);
-        for i in 0..b {
-            visit(k + 1, i, &s[i * o..(i + 1) * o]);
-        }
-    }
-}
-
 /// Largest batch of rollouts sent through the model at once (bounds memory, not results).
 const MAX_BATCH: usize = 8192;
 
 /// The study's prediction errors of `model` on `test`, at horizons `ns` (e.g. `[1, 20]`) and full.
 pub fn prediction_errors(
-    model: &mut dyn StepModel,
+    model: &dyn ClosedLoop,
     test: &TestTrajectories,
     ns: &[usize],
 ) -> Result<PredictionErrors> {
@@ -179,20 +146,18 @@ pub fn prediction_errors(
         let mut per_dim = vec![0.0; o];
         for chunk in starts.chunks(MAX_BATCH) {
             let mut start = Vec::with_capacity(chunk.len() * o);
+            let mut params = Vec::with_capacity(chunk.len() * test.n_params);
             for &(i, t) in chunk {
                 start.extend_from_slice(&test.states_of(i)[t * o..(t + 1) * o]);
+                params.extend_from_slice(test.params_of(i));
             }
-            let rows: Vec<usize> = chunk.iter().map(|&(i, _)| i).collect();
-            let mut last = vec![0.0; chunk.len() * o];
-            closed_loop(model, &ctrl, &test.params, &rows, &start, n, |k, b, s| {
-                if k == n {
-                    last[b * o..(b + 1) * o].copy_from_slice(s);
-                }
-            });
+            let mut traj = vec![0.0; chunk.len() * (n + 1) * o];
+            model.rollout(&params, &start, n, &mut traj);
             for (b, &(i, t)) in chunk.iter().enumerate() {
                 let real = &test.states_of(i)[(t + n) * o..(t + n + 1) * o];
+                let pred = &traj[(b * (n + 1) + n) * o..(b * (n + 1) + n + 1) * o];
                 for d in 0..o {
-                    let e = (last[b * o + d] - real[d]).abs();
+                    let e = (pred[d] - real[d]).abs();
                     abs.push(e);
                     per_dim[d] += e;
                 }
@@ -218,27 +183,28 @@ pub fn prediction_errors(
     let mut along_sum = vec![0.0; t_max + 1];
     let mut along_cnt = vec![0usize; t_max + 1];
     along_cnt[0] = test.n;
-    let rows: Vec<usize> = (0..test.n).collect();
-    closed_loop(model, &ctrl, &test.params, &rows, &start, t_max, |k, b, s| {
-        if k > test.steps[b] {
-            return;
-        }
-        let real = &test.states_of(b)[k * o..(k + 1) * o];
-        let norm = s
-            .iter()
-            .zip(real)
-            .map(|(p, r)| (p - r) * (p - r))
-            .sum::<f64>()
-            .sqrt();
-        along_sum[k] += norm;
-        along_cnt[k] += 1;
-        if k == test.steps[b] {
-            full[b] = norm;
-            for d in 0..o {
-                full_dim[d] += (s[d] - real[d]).abs();
+    let mut traj = vec![0.0; test.n * (t_max + 1) * o];
+    model.rollout(&test.params, &start, t_max, &mut traj);
+    for b in 0..test.n {
+        for k in 1..=test.steps[b] {
+            let s = &traj[(b * (t_max + 1) + k) * o..(b * (t_max + 1) + k + 1) * o];
+            let real = &test.states_of(b)[k * o..(k + 1) * o];
+            let norm = s
+                .iter()
+                .zip(real)
+                .map(|(p, r)| (p - r) * (p - r))
+                .sum::<f64>()
+                .sqrt();
+            along_sum[k] += norm;
+            along_cnt[k] += 1;
+            if k == test.steps[b] {
+                full[b] = norm;
+                for d in 0..o {
+                    full_dim[d] += (s[d] - real[d]).abs();
+                }
             }
         }
-    });
+    }
     for (i, f) in full.iter_mut().enumerate() {
         if test.steps[i] == 0 {
             *f = 0.0;
@@ -273,14 +239,8 @@ mod tests {
         a: usize,
         bias: f64,
     }
-    impl StepModel for Drift {
-        fn obs_dim(&self) -> usize {
-            self.o
-        }
-        fn act_dim(&self) -> usize {
-            self.a
-        }
-        fn step(&mut self, obs: &[f64], act: &[f64], next: &mut [f64]) {
+    impl Drift {
+        fn step(&self, obs: &[f64], act: &[f64], next: &mut [f64]) {
             for i in 0..obs.len() / self.o {
                 for d in 0..self.o {
                     next[i * self.o + d] = obs[i * self.o + d] + 0.1 * act[i * self.a] + self.bias;
@@ -289,7 +249,31 @@ mod tests {
         }
     }
 
-    fn test_set(model: &mut Drift, lens: &[usize]) -> TestTrajectories {
+    impl ClosedLoop for Drift {
+        fn obs_dim(&self) -> usize {
+            self.o
+        }
+        fn act_dim(&self) -> usize {
+            self.a
+        }
+        fn rollout(&self, params: &[f64], init: &[f64], steps: usize, traj: &mut [f64]) {
+            let ctrl = Controller::new(self.o, self.a);
+            let p = ctrl.n_params();
+            for (b, s0) in init.chunks_exact(self.o).enumerate() {
+                let t = &mut traj[b * (steps + 1) * self.o..(b + 1) * (steps + 1) * self.o];
+                t[..self.o].copy_from_slice(s0);
+                let mut act = vec![0.0; self.a];
+                for k in 0..steps {
+                    let (past, fut) = t.split_at_mut((k + 1) * self.o);
+                    let s = &past[k * self.o..];
+                    ctrl.act(&params[b * p..(b + 1) * p], s, &mut act);
+                    self.step(s, &act, &mut fut[..self.o]);
+                }
+            }
+        }
+    }
+
+    fn test_set(model: &Drift, lens: &[usize]) -> TestTrajectories {
         let ctrl = Controller::new(model.o, model.a);
         let p = ctrl.n_params();
         let slots = 31;
@@ -298,7 +282,7 @@ mod tests {
             .map(|i| ((i * 7919) % 1000) as f64 / 100.0 - 5.0)
             .collect();
         let mut states = vec![f64::NAN; n * slots * model.o];
-        let mut truth = Drift { bias: 0.0, ..*model };
+        let truth = Drift { bias: 0.0, ..*model };
         for (i, &len) in lens.iter().enumerate() {
             let mut s = vec![0.5; model.o];
             let base = i * slots * model.o;
@@ -325,13 +309,13 @@ mod tests {
 
     #[test]
     fn a_perfect_model_has_zero_error() {
-        let mut m = Drift {
+        let m = Drift {
             o: 3,
             a: 2,
             bias: 0.0,
         };
-        let t = test_set(&mut m, &[30, 25, 7]);
-        let e = prediction_errors(&mut m, &t, &[1, 20]).unwrap();
+        let t = test_set(&m, &[30, 25, 7]);
+        let e = prediction_errors(&m, &t, &[1, 20]).unwrap();
         assert_eq!(e.horizons.len(), 3);
         for h in &e.horizons {
             assert_eq!(h.stats.mean, 0.0, "{}", h.horizon);
@@ -347,9 +331,9 @@ mod tests {
         // The model adds a constant bias b to the true next state. From a real state the
         // controller sees the true state, so the 1-step error is exactly b in every dimension.
         let b = 1e-3;
-        let mut m = Drift { o: 2, a: 1, bias: b };
-        let t = test_set(&mut m, &[30]);
-        let e = prediction_errors(&mut m, &t, &[1]).unwrap();
+        let m = Drift { o: 2, a: 1, bias: b };
+        let t = test_set(&m, &[30]);
+        let e = prediction_errors(&m, &t, &[1]).unwrap();
         // One step from a real state: the error is exactly the bias (to round-off).
         assert!(
             (e.horizons[0].stats.mean - b).abs() < 1e-12,
@@ -372,17 +356,17 @@ mod tests {
 
     #[test]
     fn wrong_width_is_an_error() {
-        let mut m = Drift {
+        let m = Drift {
             o: 3,
             a: 2,
             bias: 0.0,
         };
-        let t = test_set(&mut m, &[5]);
-        let mut other = Drift {
+        let t = test_set(&m, &[5]);
+        let other = Drift {
             o: 4,
             a: 2,
             bias: 0.0,
         };
-        assert!(prediction_errors(&mut other, &t, &[1]).is_err());
+        assert!(prediction_errors(&other, &t, &[1]).is_err());
     }
 }
