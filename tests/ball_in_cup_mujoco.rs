@@ -1,0 +1,256 @@
+//! The native ball-in-cup port against trajectories recorded with MuJoCo itself.
+//!
+//! Fixtures: `tests/fixtures/bic_policies.npz` (closed-loop random controllers) and
+//! `tests/fixtures/bic_actions.npz` (random actions held 5 steps), written by
+//! `tools/record_bic_fixtures.py` (see its docstring to rerun). Every trajectory is replayed open
+//! loop from its recorded actions, and the controller set also closed loop from its parameters.
+//!
+//! Asserted per trajectory: max abs difference over every observation value <= 1e-6 up to the
+//! first step with a contact (the whole trajectory when there is none), <= 1e-3 over the whole
+//! trajectory, and the same termination step. Run with `--nocapture` to see the worst
+//! differences per kind.
+
+use std::path::{Path, PathBuf};
+
+use mbns::env::Env;
+use mbns::env::ball_in_cup::{BallInCup, FRAME_SKIP, HORIZON, Physics, caught};
+use mbns::policy::Controller;
+use mbns::policy::rollout::run_episode;
+
+const OBS: usize = 6;
+const ACT: usize = 3;
+const PREFIX_TOL: f64 = 1e-6;
+const WHOLE_TOL: f64 = 1e-3;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name)
+}
+
+/// The arrays of one fixture file.
+struct Fixture {
+    n: usize,
+    obs: Vec<f64>,
+    actions: Vec<f64>,
+    lengths: Vec<i64>,
+    ncon: Vec<i16>,
+    qpos: Vec<f64>,
+    qvel: Vec<f64>,
+    params: Option<Vec<f64>>,
+}
+
+fn read<T: npyz::Deserialize>(
+    npz: &mut npyz::npz::NpzArchive<std::io::BufReader<std::fs::File>>,
+    name: &str,
+) -> (Vec<u64>, Vec<T>) {
+    let arr = npz
+        .by_name(name)
+        .unwrap_or_else(|e| panic!("{name}: {e}"))
+        .unwrap_or_else(|| panic!("array {name} missing"));
+    let shape = arr.shape().to_vec();
+    (
+        shape,
+        arr.into_vec::<T>().unwrap_or_else(|e| panic!("{name}: {e}")),
+    )
+}
+
+fn load(name: &str) -> Fixture {
+    let path = fixture(name);
+    let mut npz = npyz::npz::NpzArchive::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let (shape, obs) = read::<f64>(&mut npz, "obs");
+    assert_eq!(shape[1..], [HORIZON as u64 + 1, OBS as u64]);
+    let n = shape[0] as usize;
+    let (_, actions) = read::<f64>(&mut npz, "actions");
+    let (_, lengths) = read::<i64>(&mut npz, "lengths");
+    let (_, ncon) = read::<i16>(&mut npz, "ncon");
+    let (_, qpos) = read::<f64>(&mut npz, "qpos");
+    let (_, qvel) = read::<f64>(&mut npz, "qvel");
+    let params = npz
+        .by_name("params")
+        .ok()
+        .flatten()
+        .map(|a| a.into_vec::<f64>().expect("params"));
+    assert_eq!(actions.len(), n * HORIZON * ACT);
+    assert_eq!(ncon.len(), n * HORIZON * FRAME_SKIP);
+    Fixture {
+        n,
+        obs,
+        actions,
+        lengths,
+        ncon,
+        qpos,
+        qvel,
+        params,
+    }
+}
+
+/// Worst differences of one kind of replay, with the trajectory they come from.
+#[derive(Default)]
+struct Worst {
+    prefix: (f64, usize),
+    whole: (f64, usize),
+    state: f64,
+}
+
+impl Worst {
+    fn add(&mut self, prefix: f64, whole: f64, i: usize) {
+        if prefix > self.prefix.0 {
+            self.prefix = (prefix, i);
+        }
+        if whole > self.whole.0 {
+            self.whole = (whole, i);
+        }
+    }
+}
+
+/// Env step in which the first contact occurs (`None` if never).
+fn first_contact(f: &Fixture, i: usize) -> Option<usize> {
+    let nc = &f.ncon[i * HORIZON * FRAME_SKIP..(i + 1) * HORIZON * FRAME_SKIP];
+    nc.iter().position(|&c| c > 0).map(|p| p / FRAME_SKIP)
+}
+
+/// Compares a replayed observation sequence with the recorded one; returns (prefix, whole).
+fn compare(f: &Fixture, i: usize, states: &[f64], len: usize, label: &str) -> (f64, f64) {
+    let rec = &f.obs[i * (HORIZON + 1) * OBS..(i + 1) * (HORIZON + 1) * OBS];
+    let rec_len = f.lengths[i] as usize;
+    assert_eq!(len, rec_len, "{label} trajectory {i}: termination step");
+    // Observations 0..=e are computed without any contact when the first contact is in step e.
+    let prefix_end = first_contact(f, i).unwrap_or(rec_len);
+    let (mut prefix, mut whole) = (0.0f64, 0.0f64);
+    for t in 0..=len {
+        for k in 0..OBS {
+            let d = (states[t * OBS + k] - rec[t * OBS + k]).abs();
+            assert!(d.is_finite(), "{label} trajectory {i}: non-finite at step {t}");
+            whole = whole.max(d);
+            if t <= prefix_end {
+                prefix = prefix.max(d);
+            }
+        }
+    }
+    assert!(
+        prefix <= PREFIX_TOL,
+        "{label} trajectory {i}: {prefix:e} before the first contact (step {prefix_end})"
+    );
+    assert!(
+        whole <= WHOLE_TOL,
+        "{label} trajectory {i}: {whole:e} over the trajectory"
+    );
+    (prefix, whole)
+}
+
+/// Open loop on the physics directly: also checks qpos/qvel and the contact count per mj_step.
+fn replay_physics(f: &Fixture, i: usize) -> (Vec<f64>, usize, f64) {
+    let mut ph = Physics::new();
+    let mut states = vec![f64::NAN; (HORIZON + 1) * OBS];
+    ph.observe(&mut states[..OBS]);
+    let mut state_diff = 0.0f64;
+    let mut len = HORIZON;
+    let contact_end = first_contact(f, i).map_or(HORIZON * FRAME_SKIP, |e| e * FRAME_SKIP + FRAME_SKIP);
+    for t in 0..HORIZON {
+        let a = &f.actions[(i * HORIZON + t) * ACT..][..ACT];
+        if a[0].is_nan() {
+            break;
+        }
+        for k in 0..FRAME_SKIP {
+            ph.step(&[a[0], a[1], a[2]]);
+            let j = t * FRAME_SKIP + k;
+            if j < contact_end {
+                let want = f.ncon[i * HORIZON * FRAME_SKIP + j] as usize;
+                assert_eq!(ph.ncon(), want, "trajectory {i}: contacts in mj_step {j}");
+            }
+        }
+        ph.observe(&mut states[(t + 1) * OBS..(t + 2) * OBS]);
+        let off = (i * (HORIZON + 1) + t + 1) * 6;
+        for k in 0..6 {
+            state_diff = state_diff.max((ph.qpos()[k] - f.qpos[off + k]).abs());
+            state_diff = state_diff.max((ph.qvel()[k] - f.qvel[off + k]).abs());
+        }
+        if caught(&states[(t + 1) * OBS..(t + 2) * OBS]) {
+            len = t + 1;
+            break;
+        }
+    }
+    (states, len, state_diff)
+}
+
+fn open_loop(f: &Fixture, label: &str) -> Worst {
+    let env = BallInCup::new();
+    let mut worst = Worst::default();
+    for i in 0..f.n {
+        // Through the Env trait, as `rollout_actions` runs it.
+        let mut states = vec![f64::NAN; (HORIZON + 1) * OBS];
+        let mut actions = vec![f64::NAN; HORIZON * ACT];
+        let rec = &f.actions[i * HORIZON * ACT..(i + 1) * HORIZON * ACT];
+        let len = run_episode(
+            &env,
+            |t, _obs, a| a.copy_from_slice(&rec[t * ACT..(t + 1) * ACT]),
+            &mut states,
+            &mut actions,
+        );
+        let (p, w) = compare(f, i, &states, len, label);
+        worst.add(p, w, i);
+        // The bare physics gives the same observations, and matches qpos/qvel.
+        let (states2, len2, sd) = replay_physics(f, i);
+        assert_eq!(len2, len);
+        assert_eq!(states2[..(len + 1) * OBS], states[..(len + 1) * OBS]);
+        worst.state = worst.state.max(sd);
+    }
+    worst
+}
+
+fn closed_loop(f: &Fixture, label: &str) -> Worst {
+    let env = BallInCup::new();
+    let ctrl = Controller::new(env.obs_dim(), env.act_dim());
+    let p = ctrl.n_params();
+    let params = f.params.as_ref().expect("closed-loop fixture has params");
+    let mut worst = Worst::default();
+    for i in 0..f.n {
+        let pr = &params[i * p..(i + 1) * p];
+        let mut states = vec![f64::NAN; (HORIZON + 1) * OBS];
+        let mut actions = vec![f64::NAN; HORIZON * ACT];
+        let len = run_episode(&env, |_t, obs, a| ctrl.act(pr, obs, a), &mut states, &mut actions);
+        let (pd, w) = compare(f, i, &states, len, label);
+        worst.add(pd, w, i);
+    }
+    worst
+}
+
+fn describe(f: &Fixture) -> String {
+    let caught = f.lengths.iter().filter(|&&l| (l as usize) < HORIZON).count();
+    let contact = (0..f.n).filter(|&i| first_contact(f, i).is_some()).count();
+    format!("{} trajectories, {contact} with contact, {caught} caught", f.n)
+}
+
+fn report(label: &str, w: &Worst) {
+    println!(
+        "{label:<28} no-contact prefix max |d obs| = {:.3e} (traj {}), whole trajectory = {:.3e} (traj {}){}",
+        w.prefix.0,
+        w.prefix.1,
+        w.whole.0,
+        w.whole.1,
+        if w.state > 0.0 {
+            format!(", qpos/qvel = {:.3e}", w.state)
+        } else {
+            String::new()
+        }
+    );
+}
+
+#[test]
+fn random_controllers_match_mujoco() {
+    let f = load("bic_policies.npz");
+    println!("bic_policies.npz: {}", describe(&f));
+    let cl = closed_loop(&f, "policies closed loop");
+    report("policies, closed loop", &cl);
+    let ol = open_loop(&f, "policies open loop");
+    report("policies, open loop", &ol);
+}
+
+#[test]
+fn random_actions_match_mujoco() {
+    let f = load("bic_actions.npz");
+    println!("bic_actions.npz: {}", describe(&f));
+    let ol = open_loop(&f, "random actions");
+    report("random actions, open loop", &ol);
+}

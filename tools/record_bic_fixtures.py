@@ -1,0 +1,220 @@
+#!/usr/bin/env python3
+"""Record MuJoCo reference trajectories of the 3D ball in cup, as test fixtures for the Rust port.
+
+The Rust test `tests/ball_in_cup_mujoco.rs` replays every trajectory recorded here on the native
+port (`src/env/ball_in_cup.rs`) and compares the observations. CI never runs this script: the
+fixtures it writes are committed.
+
+Rerun (from the repository root, with network access for pip the first time):
+
+    python3 -m venv tools/.venv
+    tools/.venv/bin/pip install mujoco numpy
+    tools/.venv/bin/python tools/record_bic_fixtures.py
+
+It loads `tools/ball_in_cup_3d.xml` (the study's model for a current MuJoCo, cup mass set to 0.25
+explicitly) and writes, overwriting:
+
+    tests/fixtures/bic_policies.npz   closed-loop random controllers (params U[-5, 5]^213)
+    tests/fixtures/bic_actions.npz    random-action sequences (U[-1, 1]^3, each held 5 steps)
+
+Each file holds N trajectories, selected from many seeded candidates so that the set covers the
+three outcomes: no contact with the cup, contact without catch, and caught (early termination).
+Arrays (NaN-padded after the last step reached, as `mbns rollout` writes):
+
+    obs        (N, 301, 6)  observation after each env step, reset observation first
+    actions    (N, 300, 3)  the (clipped) action applied at each env step
+    lengths    (N,)         env steps taken (< 300 means caught)
+    qpos, qvel (N, 301, 6)  MuJoCo state after each env step
+    ncon, nefc, niter (N, 600)  contacts, constraint rows and Newton iterations of each mj_step
+                            (-1 after the end)
+    seeds      (N,)         the candidate seed each trajectory was drawn from
+    params     (N, 213)     controller parameters (bic_policies.npz only)
+    mujoco_version          the MuJoCo version that recorded the file
+
+Selection is deterministic (fixed seeds, first candidates of each outcome in seed order), so a
+rerun with the same MuJoCo version reproduces the files bit for bit.
+
+The controller is the study's network (environments.md, "Controller"): sigmoid, sigmoid, tanh,
+computed with Python floats and `math.exp`/`math.tanh` in exactly the summation order of the
+Rust `Controller::act`, so the closed loop sees the same actions up to the libm (both use the
+system's).
+"""
+
+import argparse
+import math
+import os
+import sys
+
+import mujoco
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+XML = os.path.join(HERE, "ball_in_cup_3d.xml")
+OUT = os.path.join(HERE, "..", "tests", "fixtures")
+
+HORIZON = 300
+FRAME_SKIP = 2
+OBS, ACT, HID = 6, 3, 10
+NPARAMS = OBS * HID + HID * HID + HID * ACT + HID + HID + ACT  # 213
+CATCH = 0.042
+HOLD = 5  # random actions: each held this many env steps
+
+
+def sigmoid(x):
+    return 1.0 / (1.0 + math.exp(-x))
+
+
+def act(p, obs):
+    """Controller::act, same layout and summation order (p: list of 213 floats)."""
+    w0, w1, w2 = 0, OBS * HID, OBS * HID + HID * HID
+    b0 = w2 + HID * ACT
+    b1, b2 = b0 + HID, b0 + 2 * HID
+    h1 = []
+    for j in range(HID):
+        s = 0.0
+        for i in range(OBS):
+            s += obs[i] * p[w0 + i * HID + j]
+        h1.append(sigmoid(s + p[b0 + j]))
+    h2 = []
+    for j in range(HID):
+        s = 0.0
+        for i in range(HID):
+            s += h1[i] * p[w1 + i * HID + j]
+        h2.append(sigmoid(s + p[b1 + j]))
+    out = []
+    for j in range(ACT):
+        s = 0.0
+        for i in range(HID):
+            s += h2[i] * p[w2 + i * ACT + j]
+        out.append(math.tanh(s + p[b2 + j]))
+    return out
+
+
+class Sim:
+    def __init__(self):
+        self.m = mujoco.MjModel.from_xml_path(XML)
+        assert abs(self.m.body_mass[1] - 0.25) < 1e-15, "cup mass must be 0.25"
+        self.d = mujoco.MjData(self.m)
+        self.target = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_SITE, "target")
+        self.ball = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_BODY, "ball")
+
+    def obs(self):
+        """Target minus ball position (MuJoCo's own kinematics), cup minus ball velocity."""
+        mujoco.mj_kinematics(self.m, self.d)
+        d = self.d
+        rel = d.site_xpos[self.target] - d.xpos[self.ball]
+        vel = d.qvel[0:3] - d.qvel[3:6]
+        return [float(x) for x in rel] + [float(x) for x in vel]
+
+    def run(self, policy):
+        """One episode; policy(t, obs) -> 3 floats. Returns a dict of padded arrays."""
+        m, d = self.m, self.d
+        mujoco.mj_resetData(m, d)
+        obs = np.full((HORIZON + 1, OBS), np.nan)
+        actions = np.full((HORIZON, ACT), np.nan)
+        qpos = np.full((HORIZON + 1, 6), np.nan)
+        qvel = np.full((HORIZON + 1, 6), np.nan)
+        ncon = np.full(HORIZON * FRAME_SKIP, -1, dtype=np.int16)
+        nefc = np.full(HORIZON * FRAME_SKIP, -1, dtype=np.int16)
+        niter = np.full(HORIZON * FRAME_SKIP, -1, dtype=np.int16)
+        o = self.obs()
+        obs[0], qpos[0], qvel[0] = o, d.qpos, d.qvel
+        length = HORIZON
+        for t in range(HORIZON):
+            a = [min(1.0, max(-1.0, x)) for x in policy(t, o)]
+            actions[t] = a
+            d.ctrl[:] = a
+            for k in range(FRAME_SKIP):
+                mujoco.mj_step(m, d)
+                j = t * FRAME_SKIP + k
+                ncon[j], nefc[j], niter[j] = d.ncon, d.nefc, d.solver_niter[0]
+            o = self.obs()
+            obs[t + 1], qpos[t + 1], qvel[t + 1] = o, d.qpos, d.qvel
+            if all(abs(x) < CATCH for x in o[:3]):
+                length = t + 1
+                break
+        return dict(obs=obs, actions=actions, qpos=qpos, qvel=qvel, ncon=ncon, nefc=nefc,
+                    niter=niter, length=length)
+
+
+def outcome(tr):
+    if tr["length"] < HORIZON:
+        return "caught"
+    return "contact" if (tr["ncon"] > 0).any() else "free"
+
+
+def select(sim, make, want, max_candidates, label):
+    """Draw candidates seed by seed, keep the first `want[kind]` of each outcome."""
+    kept = {k: [] for k in want}
+    counts = {k: 0 for k in want}
+    for seed in range(max_candidates):
+        policy, extra = make(seed)
+        tr = sim.run(policy)
+        kind = outcome(tr)
+        counts[kind] += 1
+        if len(kept[kind]) < want[kind]:
+            tr["seed"] = seed
+            tr.update(extra)
+            kept[kind].append(tr)
+            print(f"{label}: seed {seed} -> {kind} (length {tr['length']}, "
+                  f"contact steps {(tr['ncon'] > 0).sum()})", file=sys.stderr)
+        if all(len(kept[k]) >= want[k] for k in want):
+            break
+    print(f"{label}: {seed + 1} candidates, outcomes {counts}", file=sys.stderr)
+    for k in want:
+        if len(kept[k]) < want[k]:
+            print(f"{label}: WARNING only {len(kept[k])} '{k}' of {want[k]} wanted", file=sys.stderr)
+    return [tr for k in want for tr in kept[k]]
+
+
+def save(path, trs, with_params):
+    arrays = {
+        "obs": np.stack([t["obs"] for t in trs]),
+        "actions": np.stack([t["actions"] for t in trs]),
+        "lengths": np.array([t["length"] for t in trs], dtype=np.int64),
+        "qpos": np.stack([t["qpos"] for t in trs]),
+        "qvel": np.stack([t["qvel"] for t in trs]),
+        "ncon": np.stack([t["ncon"] for t in trs]),
+        "nefc": np.stack([t["nefc"] for t in trs]),
+        "niter": np.stack([t["niter"] for t in trs]),
+        "seeds": np.array([t["seed"] for t in trs], dtype=np.int64),
+        "mujoco_version": np.array(mujoco.__version__),
+    }
+    if with_params:
+        arrays["params"] = np.stack([t["params"] for t in trs])
+    np.savez_compressed(path, **arrays)
+    print(f"wrote {path} ({os.path.getsize(path)} bytes, {len(trs)} trajectories)", file=sys.stderr)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default=OUT, help="output directory (default tests/fixtures)")
+    ap.add_argument("--per-outcome", type=int, nargs=3, default=[2, 3, 3],
+                    metavar=("FREE", "CONTACT", "CAUGHT"),
+                    help="trajectories kept per outcome, for each of the two sets")
+    ap.add_argument("--max-candidates", type=int, default=200000)
+    args = ap.parse_args()
+    want = dict(zip(["free", "contact", "caught"], args.per_outcome))
+    os.makedirs(args.out, exist_ok=True)
+    sim = Sim()
+
+    def policy_candidate(seed):
+        rng = np.random.Generator(np.random.PCG64(seed))
+        params = rng.uniform(-5.0, 5.0, NPARAMS)
+        p = [float(x) for x in params]
+        return (lambda t, o: act(p, o)), {"params": params}
+
+    def actions_candidate(seed):
+        rng = np.random.Generator(np.random.PCG64(1_000_000 + seed))
+        held = rng.uniform(-1.0, 1.0, (HORIZON // HOLD, ACT))
+        seq = np.repeat(held, HOLD, axis=0)
+        return (lambda t, o: [float(x) for x in seq[t]]), {}
+
+    trs = select(sim, policy_candidate, want, args.max_candidates, "policies")
+    save(os.path.join(args.out, "bic_policies.npz"), trs, True)
+    trs = select(sim, actions_candidate, want, args.max_candidates, "actions")
+    save(os.path.join(args.out, "bic_actions.npz"), trs, False)
+
+
+if __name__ == "__main__":
+    main()
