@@ -30,6 +30,8 @@ enum Cmd {
     Envs,
     /// Run controllers on a real environment and record their trajectories.
     Rollout(RolloutArgs),
+    /// Gather transitions on a real environment with an initializer (random actions, policies, ...).
+    Gather(GatherArgs),
     /// Measure speed; prints a table, or one JSON object per line with --json.
     Bench(bench::BenchArgs),
 }
@@ -45,6 +47,63 @@ struct RolloutArgs {
     /// Output .npz: states, actions, lengths, params, bd.
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
+struct GatherArgs {
+    /// Environment name (see `mbns envs`).
+    #[arg(long)]
+    env: String,
+    /// Initializer: random-actions, random-policies, rarph, brownian, colored-noise, levy.
+    #[arg(long)]
+    init: String,
+    /// Number of episodes (the budget).
+    #[arg(long)]
+    episodes: usize,
+    /// Seed; the same seed gives the same file.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Initializer option `key=value` (repeatable), e.g. `repeat=5`, `rarph_fraction=0.5`, `beta=1`.
+    #[arg(long = "opt", value_name = "KEY=VALUE")]
+    opts: Vec<String>,
+    /// Output .npz: obs, act, next_obs, episode, lengths, method, seed.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Parses `key=value` options into a serde struct through TOML, so types and unknown keys are
+/// checked with errors that name the key.
+fn parse_opts<T: serde::de::DeserializeOwned>(section: &str, opts: &[String]) -> Result<T> {
+    let mut doc = String::new();
+    for o in opts {
+        let Some((k, v)) = o.split_once('=') else {
+            bail!("--opt '{o}': expected KEY=VALUE");
+        };
+        let v = v.trim();
+        // Bare words are strings; numbers, booleans and arrays pass through.
+        let v = if v.parse::<f64>().is_ok()
+            || v == "true"
+            || v == "false"
+            || v.starts_with('[')
+            || v.starts_with('"')
+        {
+            v.to_string()
+        } else {
+            format!("{v:?}")
+        };
+        doc.push_str(&format!("{} = {v}\n", k.trim()));
+    }
+    toml::from_str(&doc).map_err(|e| {
+        // Name the key whose line the error points at.
+        let key = e
+            .span()
+            .and_then(|sp| doc[..sp.start.min(doc.len())].lines().count().checked_sub(1))
+            .and_then(|line| doc.lines().nth(line))
+            .and_then(|l| l.split_once(" = "))
+            .map(|(k, _)| format!("{section}.{k}: "))
+            .unwrap_or_else(|| format!("{section} option: "));
+        anyhow::anyhow!("{key}{}", e.message())
+    })
 }
 
 /// Parses the command line, runs it, and returns the exit code.
@@ -70,6 +129,7 @@ fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Envs => envs(),
         Cmd::Rollout(a) => rollout(a, cli.quiet),
+        Cmd::Gather(a) => gather(a, cli.quiet),
         Cmd::Bench(a) => bench::run(a),
     }
 }
@@ -129,6 +189,39 @@ fn rollout(a: RolloutArgs, quiet: bool) -> Result<()> {
     if !quiet {
         let steps: usize = tr.lengths.iter().sum();
         eprintln!("{n} trajectories, {steps} steps → {}", a.out.display());
+    }
+    Ok(())
+}
+
+fn gather(a: GatherArgs, quiet: bool) -> Result<()> {
+    let env = env::make(&a.env)?;
+    let params: crate::init::InitParams = parse_opts("init", &a.opts)?;
+    let init = crate::init::make(&a.init, &params)?;
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let bar = progress::spinner(
+        quiet,
+        &format!("{} episodes of {} on {}", a.episodes, a.init, env.name()),
+    );
+    let tr = init.gather(env.as_ref(), a.episodes, a.seed)?;
+    bar.finish_and_clear();
+    let mut d = data::Transitions::new(env.obs_dim(), env.act_dim());
+    d.extend_from(&tr);
+    let mut arrays = data::transition_arrays(&d);
+    use data::npz::Array;
+    arrays.push(("method", Array::string(&a.init)));
+    arrays.push(("seed", Array::scalar_i64(a.seed as i64)));
+    arrays.push(("env", Array::string(env.name())));
+    arrays.push(("init_options", Array::string(&serde_json::to_string(&params)?)));
+    data::npz::write_npz(&a.out, &arrays)?;
+    if !quiet {
+        eprintln!(
+            "{} episodes, {} transitions → {}",
+            a.episodes,
+            d.len(),
+            a.out.display()
+        );
     }
     Ok(())
 }
