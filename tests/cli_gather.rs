@@ -62,10 +62,12 @@ fn gather_writes_transitions_and_is_reproducible() {
         assert_eq!(so, vec![n as usize, 6]);
         assert_eq!(sa, vec![n as usize, 3]);
         assert!(act.iter().all(|x| (-1.0..=1.0).contains(x)));
+        let mut reset = [0.0; 6];
+        mbns::env::make("ball_in_cup").unwrap().episode().reset(&mut reset);
         // Each episode starts from the reset state, and consecutive transitions chain.
         for t in 0..n as usize {
             if t == 0 || episode[t] != episode[t - 1] {
-                assert_eq!(&obs[t * 6..t * 6 + 6], &[0.0, 0.0, 0.35, 0.0, 0.0, 0.0]);
+                assert_eq!(&obs[t * 6..t * 6 + 6], &reset);
             } else {
                 assert_eq!(&obs[t * 6..t * 6 + 6], &next[(t - 1) * 6..t * 6]);
             }
