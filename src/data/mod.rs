@@ -192,6 +192,19 @@ impl TestTrajectories {
         &self.params[i * self.n_params..(i + 1) * self.n_params]
     }
 
+    /// Test trajectories from rollouts (their `states`, `params` and `lengths`).
+    pub fn from_trajectories(tr: &Trajectories) -> Self {
+        Self {
+            n: tr.n,
+            n_params: tr.n_params,
+            slots: tr.horizon + 1,
+            obs_dim: tr.obs_dim,
+            params: tr.params.clone(),
+            states: tr.states.clone(),
+            steps: tr.lengths.clone(),
+        }
+    }
+
     /// Reads test trajectories from `path`.
     pub fn read(path: impl AsRef<std::path::Path>) -> crate::Result<Self> {
         let path = path.as_ref();

@@ -1,0 +1,7 @@
+//! Experiments: run configurations and the model-based NS loop with checkpoints.
+
+pub mod config;
+pub mod run;
+
+pub use config::{CheckedRunConfig, RunConfig, Transfer};
+pub use run::{IterationMetrics, RunProgress, Silent, Summary, run};
