@@ -18,7 +18,10 @@
 //! `!(0 <= c && c < 1)`, which is the spec's `c < 0 || c >= 1` for every finite coordinate and also
 //! rejects NaN (a NaN action therefore ends the episode instead of poisoning the state).
 //!
-//! Stepping never allocates: every buffer lives in the [`ArmEpisode`].
+//! Stepping never allocates: every buffer lives in the [`ArmEpisode`]. Sines and cosines come from
+//! a deterministic, vectorisable port of musl's kernels (within 1 ulp of libm, identical on every
+//! platform), and on x86-64 CPUs with AVX2 the step runs an AVX2 build of the same code, which is
+//! bit-identical (no fused multiply-adds). Throughput: `arm_steps_per_second` in the tests.
 
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -133,19 +136,29 @@ impl RedundantArm {
         &self.reset_theta
     }
 
-    /// Joint points (`n + 1`, base first, end effector last) of the angles `theta`.
+    /// Joint points (`n + 1`, base first, end effector last) of the angles `theta`:
+    /// `phi_i = π/2 + Σ_{j≤i} θ_j` (a running sum), `p_{i+1} = p_i + L (cos φ_i, sin φ_i)`.
+    #[inline(always)]
     pub fn forward_kinematics(&self, theta: &[f64], points: &mut [[f64; 2]]) {
         debug_assert_eq!(theta.len(), self.n);
         debug_assert_eq!(points.len(), self.n + 1);
+        const CHUNK: usize = 32;
         let (mut x, mut y) = (BASE[0], BASE[1]);
         points[0] = BASE;
         let mut sum = 0.0;
-        for (t, p) in theta.iter().zip(points[1..].iter_mut()) {
-            sum += t;
-            let (s, c) = (FRAC_PI_2 + sum).sin_cos();
-            x += self.seg * c;
-            y += self.seg * s;
-            *p = [x, y];
+        let (mut phi, mut sin, mut cos) = ([0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK]);
+        for (th, pts) in theta.chunks(CHUNK).zip(points[1..].chunks_mut(CHUNK)) {
+            let k = th.len();
+            for (t, f) in th.iter().zip(&mut phi) {
+                sum += t;
+                *f = FRAC_PI_2 + sum;
+            }
+            sin_cos_all(&phi[..k], &mut sin[..k], &mut cos[..k]);
+            for ((p, s), c) in pts.iter_mut().zip(&sin).zip(&cos) {
+                x += self.seg * c;
+                y += self.seg * s;
+                *p = [x, y];
+            }
         }
     }
 
@@ -170,6 +183,7 @@ impl RedundantArm {
 
     /// The first check that `next_pts` fails, moving from `cur_pts` with last-joint speed
     /// `omega_last`; `xs`, `ys` are scratch.
+    #[inline(always)]
     fn check(
         &self,
         cur_pts: &[[f64; 2]],
@@ -220,6 +234,7 @@ impl RedundantArm {
 /// test is a branch-free sweep over structure-of-arrays copies `xs`, `ys` (scratch, `n + 1` long),
 /// which is faster for 21 points than sorting. (The test module checks it against a literal
 /// sorted scan on tie-heavy point sets.)
+#[inline(always)]
 fn self_collides(points: &[[f64; 2]], r: f64, xs: &mut [f64], ys: &mut [f64]) -> bool {
     for ((x, y), p) in xs.iter_mut().zip(ys.iter_mut()).zip(points) {
         *x = p[0];
@@ -236,6 +251,83 @@ fn self_collides(points: &[[f64; 2]], r: f64, xs: &mut [f64], ys: &mut [f64]) ->
         }
     }
     false
+}
+
+/// `sin` and `cos` of every angle: musl/fdlibm's kernels after a three-step Cody–Waite
+/// reduction, written branch-free so the loop vectorises (libm's `sincos` dominated the step).
+///
+/// Pure IEEE arithmetic without fused multiply-adds, so results are the same on every platform;
+/// the error is below 1 ulp (the test module compares it with libm). Angles of magnitude above
+/// 1e6, where the reduction would lose exactness, go to libm.
+#[inline(always)]
+fn sin_cos_all(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    if x.iter().any(|v| v.abs() > 1e6) {
+        for ((v, s), c) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
+            (*s, *c) = v.sin_cos();
+        }
+        return;
+    }
+    for ((v, s), c) in x.iter().zip(sin.iter_mut()).zip(cos.iter_mut()) {
+        (*s, *c) = sin_cos(*v);
+    }
+}
+
+/// One `(sin x, cos x)` for `|x| <= 1e6` (see [`sin_cos_all`]).
+#[inline(always)]
+fn sin_cos(x: f64) -> (f64, f64) {
+    const TOINT: f64 = 1.5 / f64::EPSILON;
+    const INVPIO2: f64 = f64::from_bits(0x3FE4_5F30_6DC9_C883);
+    const PIO2_1: f64 = f64::from_bits(0x3FF9_21FB_5440_0000);
+    const PIO2_2: f64 = f64::from_bits(0x3DD0_B461_1A60_0000);
+    const PIO2_3: f64 = f64::from_bits(0x3BA3_198A_2E00_0000);
+    const PIO2_3T: f64 = f64::from_bits(0x397B_839A_2520_49C1);
+    const S1: f64 = f64::from_bits(0xBFC5_5555_5555_5549);
+    const S2: f64 = f64::from_bits(0x3F81_1111_1110_F8A6);
+    const S3: f64 = f64::from_bits(0xBF2A_01A0_19C1_61D5);
+    const S4: f64 = f64::from_bits(0x3EC7_1DE3_57B1_FE7D);
+    const S5: f64 = f64::from_bits(0xBE5A_E5E6_8A2B_9CEB);
+    const S6: f64 = f64::from_bits(0x3DE5_D93A_5ACF_D57C);
+    const C1: f64 = f64::from_bits(0x3FA5_5555_5555_554C);
+    const C2: f64 = f64::from_bits(0xBF56_C16C_16C1_5177);
+    const C3: f64 = f64::from_bits(0x3EFA_01A0_19CB_1590);
+    const C4: f64 = f64::from_bits(0xBE92_7E4F_809C_52AD);
+    const C5: f64 = f64::from_bits(0x3E21_EE9E_BDB4_B1C4);
+    const C6: f64 = f64::from_bits(0xBDA8_FAE9_BE88_38D4);
+
+    // x = q π/2 + (y0 + y1), |y0 + y1| <= π/4; q mod 4 read off the rounding sum's low bits.
+    let big = x * INVPIO2 + TOINT;
+    let q = big.to_bits() & 3;
+    let f = big - TOINT;
+    // π/2 = PIO2_1 + PIO2_2 + PIO2_3 + PIO2_3T, the first three short enough that their products
+    // with |f| < 2^20 are exact. musl's medium-range rounds, all taken, with the rounding error d2
+    // of round 2 carried into round 3 (musl drops it because it only runs round 3 when round 2
+    // was exact).
+    let t = x - f * PIO2_1;
+    let a = f * PIO2_2;
+    let r = t - a;
+    let d2 = (t - r) - a;
+    let b = f * PIO2_3;
+    let r3 = r - b;
+    let d3 = (r - r3) - b;
+    let w = f * PIO2_3T - (d3 + d2);
+    let y0 = r3 - w;
+    let y1 = (r3 - y0) - w;
+
+    // Kernels on [-π/4, π/4] (musl's __sin with iy = 1 and __cos).
+    let z = y0 * y0;
+    let zz = z * z;
+    let rs = S2 + z * (S3 + z * S4) + z * zz * (S5 + z * S6);
+    let v = z * y0;
+    let ks = y0 - ((z * (0.5 * y1 - v * rs) - y1) - v * S1);
+    let rc = z * (C1 + z * (C2 + z * C3)) + zz * zz * (C4 + z * (C5 + z * C6));
+    let hz = 0.5 * z;
+    let one_minus = 1.0 - hz;
+    let kc = one_minus + (((1.0 - one_minus) - hz) + (z * rc - y0 * y1));
+
+    let (s, c) = if q & 1 == 0 { (ks, kc) } else { (kc, ks) };
+    let s = if q & 2 == 0 { s } else { -s };
+    let c = if (q + 1) & 2 == 0 { c } else { -c };
+    (s, c)
 }
 
 /// One run of the arm: its state and preallocated scratch buffers.
@@ -295,28 +387,23 @@ impl ArmEpisode<'_> {
         self.observe(obs);
     }
 
-    fn observe(&self, obs: &mut [f64]) {
-        let n = self.env.n;
-        debug_assert_eq!(obs.len(), n + 2);
-        for (o, t) in obs.iter_mut().zip(&self.theta) {
-            *o = t / PI;
-        }
-        obs[n] = self.pts[n][0];
-        obs[n + 1] = self.pts[n][1];
-    }
-}
-
-impl Episode for ArmEpisode<'_> {
-    fn reset(&mut self, obs: &mut [f64]) {
-        self.theta.copy_from_slice(&self.env.reset_theta);
-        self.omega.fill(0.0);
-        self.ts = 0;
-        self.violation = None;
-        self.env.forward_kinematics(&self.theta, &mut self.pts);
-        self.observe(obs);
+    /// [`Episode::step`] compiled for the baseline target.
+    pub(crate) fn step_portable(&mut self, action: &[f64], obs: &mut [f64]) -> bool {
+        self.step_impl(action, obs)
     }
 
-    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> bool {
+    /// [`Episode::step`] compiled with AVX2, which widens the vectorised loops (sines, checks).
+    /// Only IEEE add, sub, mul, div, sqrt and comparisons are involved, never a fused
+    /// multiply-add, so the results are bit-identical to [`Self::step_portable`] (tested).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn step_avx2(&mut self, action: &[f64], obs: &mut [f64]) -> bool {
+        self.step_impl(action, obs)
+    }
+
+    /// The step itself, inlined into both [`Self::step_portable`] and the AVX2 build.
+    #[inline(always)]
+    fn step_impl(&mut self, action: &[f64], obs: &mut [f64]) -> bool {
         let env = self.env;
         let n = env.n;
         assert_eq!(action.len(), n, "action length");
@@ -357,6 +444,37 @@ impl Episode for ArmEpisode<'_> {
         self.ts += 1;
         self.observe(obs);
         illegal || self.ts >= HORIZON
+    }
+
+    #[inline(always)]
+    fn observe(&self, obs: &mut [f64]) {
+        let n = self.env.n;
+        debug_assert_eq!(obs.len(), n + 2);
+        for (o, t) in obs.iter_mut().zip(&self.theta) {
+            *o = t / PI;
+        }
+        obs[n] = self.pts[n][0];
+        obs[n + 1] = self.pts[n][1];
+    }
+}
+
+impl Episode for ArmEpisode<'_> {
+    fn reset(&mut self, obs: &mut [f64]) {
+        self.theta.copy_from_slice(&self.env.reset_theta);
+        self.omega.fill(0.0);
+        self.ts = 0;
+        self.violation = None;
+        self.env.forward_kinematics(&self.theta, &mut self.pts);
+        self.observe(obs);
+    }
+
+    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { self.step_avx2(action, obs) };
+        }
+        self.step_portable(action, obs)
     }
 }
 
@@ -475,6 +593,14 @@ mod tests {
         for (i, (g, w)) in got.iter().zip(want).enumerate() {
             assert!((g - w).abs() <= tol, "[{i}] {g} vs {w} (diff {:e})", g - w);
         }
+    }
+
+    /// The naive reading uses libm's sin and cos, the arm its own (within 1 ulp): angles must
+    /// agree exactly (they never go through a sine), end-effector coordinates to rounding.
+    fn same_obs(got: &[f64], want: &[f64]) {
+        let n = got.len() - 2;
+        assert_eq!(&got[..n], &want[..n], "angles");
+        close(&got[n..], &want[n..], 1e-14);
     }
 
     /// A deliberately naive reading of the spec: allocating, a stable sort, one function per rule.
@@ -600,6 +726,77 @@ mod tests {
         (theta, omega)
     }
 
+    /// Distance in ulps between two finite doubles of the same sign (or both near 0).
+    fn ulps(a: f64, b: f64) -> u64 {
+        let key = |v: f64| {
+            let i = v.to_bits() as i64;
+            if i < 0 { i64::MIN - i } else { i }
+        };
+        key(a).abs_diff(key(b))
+    }
+
+    #[test]
+    fn sin_cos_is_within_one_ulp_of_libm() {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let mut xs: Vec<f64> = (0..2_000_000).map(|_| rng.random_range(-60.0..60.0)).collect();
+        xs.extend((0..200_000).map(|_| rng.random_range(-1e6..1e6)));
+        xs.extend((0..100_000).map(|_| rng.random_range(-1e-3..1e-3)));
+        // Near and at multiples of π/2, where the reduction cancels, and other edge values.
+        for k in -40..=40 {
+            let m = k as f64 * FRAC_PI_2;
+            let mut v = m;
+            for _ in 0..20 {
+                xs.extend([v, -v]);
+                v = f64::from_bits(v.to_bits() + 1);
+            }
+            xs.extend([FRAC_PI_2 + k as f64 * 1e-300, m + 1e-9, m - 1e-12]);
+        }
+        xs.extend([
+            0.0,
+            -0.0,
+            1e-310,
+            -1e-310,
+            f64::MIN_POSITIVE,
+            1e6,
+            -1e6,
+            PI,
+            FRAC_PI_2,
+            std::f64::consts::FRAC_PI_4,
+        ]);
+        let mut equal = 0;
+        for &x in &xs {
+            let (s, c) = sin_cos(x);
+            let (ws, wc) = x.sin_cos();
+            // Values within 1e-300 of zero compare by absolute error.
+            let us = if ws.abs() < 1e-290 {
+                ((s - ws).abs() > 1e-300) as u64
+            } else {
+                ulps(s, ws)
+            };
+            let uc = if wc.abs() < 1e-290 {
+                ((c - wc).abs() > 1e-300) as u64
+            } else {
+                ulps(c, wc)
+            };
+            equal += (us == 0 && uc == 0) as usize;
+            assert!(
+                us <= 1 && uc <= 1,
+                "x = {x:e}: sin {s:e} vs {ws:e} ({us}), cos {c:e} vs {wc:e} ({uc})"
+            );
+        }
+        assert!(equal as f64 > 0.9 * xs.len() as f64, "{equal} of {}", xs.len());
+        // NaN and infinities give NaN, as libm.
+        for v in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let (mut s, mut c) = ([0.0], [0.0]);
+            sin_cos_all(&[v], &mut s, &mut c);
+            assert!(s[0].is_nan() && c[0].is_nan());
+        }
+        // Beyond 1e6 the angles go to libm.
+        let (mut s, mut c) = ([0.0; 2], [0.0; 2]);
+        sin_cos_all(&[1e7, 1.0], &mut s, &mut c);
+        assert_eq!((s, c), ([1e7f64.sin(), 1f64.sin()], [1e7f64.cos(), 1f64.cos()]));
+    }
+
     #[test]
     fn reset_observation() {
         let env = RedundantArm::new(N, true);
@@ -621,7 +818,7 @@ mod tests {
             omega: vec![0.0; N],
             ts: 0,
         };
-        assert_eq!(obs, naive::observe(&s));
+        same_obs(&obs, &naive::observe(&s));
         assert_eq!(env.name(), "redundant_arm");
         assert_eq!(RedundantArm::new(N, false).name(), "redundant_arm_no_walls");
         assert_eq!((env.obs_dim(), env.act_dim(), env.horizon()), (22, 20, 250));
@@ -647,7 +844,8 @@ mod tests {
             ts: 0,
         };
         let (want, want_done) = naive::step(&mut s, &action, true);
-        assert_eq!((obs.clone(), done), (want, want_done));
+        assert_eq!(done, want_done);
+        same_obs(&obs, &want);
         assert_eq!(ep.omega(), &s.omega[..]);
     }
 
@@ -718,7 +916,9 @@ mod tests {
             omega: omega.clone(),
             ts: 0,
         };
-        assert_eq!(naive::step(&mut s, &[0.0; N], true), (obs, true));
+        let (want, want_done) = naive::step(&mut s, &[0.0; N], true);
+        assert!(want_done);
+        same_obs(&obs, &want);
     }
 
     #[test]
@@ -824,7 +1024,8 @@ mod tests {
                     }
                     let done = ep.step(&a, &mut obs);
                     let (want, want_done) = naive::step(&mut s, &a, walls);
-                    assert_eq!((&obs, done), (&want, want_done), "walls {walls} ep {e} step {t}");
+                    assert_eq!(done, want_done, "walls {walls} ep {e} step {t}");
+                    same_obs(&obs, &want);
                     assert_eq!(ep.ts(), s.ts);
                     if done {
                         reasons.insert(ep.violation());
@@ -836,6 +1037,32 @@ mod tests {
         // Holding one action from rest for many steps drives joints far: every ending shows up.
         assert!(reasons.contains(&None), "{reasons:?}");
         assert!(reasons.len() >= 3, "{reasons:?}");
+    }
+
+    #[test]
+    fn dispatched_step_is_bit_identical_to_the_portable_build() {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(21);
+        for walls in [true, false] {
+            let env = RedundantArm::new(N, walls);
+            for _ in 0..30 {
+                let (mut fast, mut slow) = (env.arm_episode(), env.arm_episode());
+                let (mut of, mut os) = ([0.0; 22], [0.0; 22]);
+                fast.reset(&mut of);
+                slow.reset(&mut os);
+                let scale = rng.random_range(0.5..100.0);
+                loop {
+                    let a: Vec<f64> = (0..N).map(|_| scale * rng.random_range(-1.0..1.0)).collect();
+                    let (df, ds) = (fast.step(&a, &mut of), slow.step_portable(&a, &mut os));
+                    assert_eq!(df, ds);
+                    assert_eq!(of.map(f64::to_bits), os.map(f64::to_bits));
+                    assert_eq!(fast.omega(), slow.omega());
+                    if df {
+                        assert_eq!(fast.violation(), slow.violation());
+                        break;
+                    }
+                }
+            }
+        }
     }
 
     #[test]
@@ -868,7 +1095,9 @@ mod tests {
             omega: vec![0.0; 7],
             ts: 0,
         };
-        assert_eq!((obs, done), naive::step(&mut s, &[0.1; 7], true));
+        let (want, want_done) = naive::step(&mut s, &[0.1; 7], true);
+        assert_eq!(done, want_done);
+        same_obs(&obs, &want);
         let mut ep = arm.arm_episode();
         ep.reset(&mut [0.0; 9]);
         assert!(ep.step(&[0.1; 7], &mut [0.0; 9]));

@@ -55,29 +55,37 @@ impl Controller {
         let (b0, rest) = rest.split_at(h);
         let (b1, b2) = rest.split_at(h);
 
+        // x @ W accumulated in the order numpy's matmul would for a row vector: for each output,
+        // `0 + x_0 w_0j + x_1 w_1j + ...` over the inputs in order. The loops run over inputs
+        // outside and outputs inside, which performs exactly those additions in that order for
+        // every output (so the result is bit-identical) with independent accumulators that the
+        // compiler vectorises.
         let mut h1 = [0.0f64; HIDDEN];
         let mut h2 = [0.0f64; HIDDEN];
-        // x @ W0 accumulated in the order numpy's matmul would for a row vector: over inputs.
-        for (j, h1j) in h1.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for i in 0..o {
-                s += obs[i] * w0[i * h + j];
+        for (x, row) in obs.iter().zip(w0.chunks_exact(h)) {
+            for (s, w) in h1.iter_mut().zip(row) {
+                *s += x * w;
             }
-            *h1j = sigmoid(s + b0[j]);
         }
-        for (j, h2j) in h2.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for i in 0..h {
-                s += h1[i] * w1[i * h + j];
-            }
-            *h2j = sigmoid(s + b1[j]);
+        for (s, b) in h1.iter_mut().zip(b0) {
+            *s = sigmoid(*s + b);
         }
-        for (j, aj) in action.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for i in 0..h {
-                s += h2[i] * w2[i * a + j];
+        for (x, row) in h1.iter().zip(w1.chunks_exact(h)) {
+            for (s, w) in h2.iter_mut().zip(row) {
+                *s += x * w;
             }
-            *aj = (s + b2[j]).tanh();
+        }
+        for (s, b) in h2.iter_mut().zip(b1) {
+            *s = sigmoid(*s + b);
+        }
+        action.fill(0.0);
+        for (x, row) in h2.iter().zip(w2.chunks_exact(a)) {
+            for (s, w) in action.iter_mut().zip(row) {
+                *s += x * w;
+            }
+        }
+        for (s, b) in action.iter_mut().zip(b2) {
+            *s = (*s + b).tanh();
         }
     }
 
@@ -144,6 +152,50 @@ mod tests {
         c.act(&p, &[1.0, 0.0], &mut a);
         // h1[3] = 0.5, h2[0] = sigmoid(0) = 0.5, out = tanh(0.5).
         assert!((a[0] - 0.5f64.tanh()).abs() < 1e-12);
+    }
+
+    /// The straightforward per-output loops the controller must match bit for bit.
+    fn act_by_output(c: &Controller, params: &[f64], obs: &[f64], action: &mut [f64]) {
+        let (o, a, h) = (c.obs_dim, c.act_dim, HIDDEN);
+        let (w0, rest) = params.split_at(o * h);
+        let (w1, rest) = rest.split_at(h * h);
+        let (w2, rest) = rest.split_at(h * a);
+        let (b0, rest) = rest.split_at(h);
+        let (b1, b2) = rest.split_at(h);
+        let layer = |x: &[f64], w: &[f64], b: &[f64], out: &mut [f64], f: fn(f64) -> f64| {
+            let m = out.len();
+            for (j, y) in out.iter_mut().enumerate() {
+                let mut s = 0.0;
+                for (i, xi) in x.iter().enumerate() {
+                    s += xi * w[i * m + j];
+                }
+                *y = f(s + b[j]);
+            }
+        };
+        let (mut h1, mut h2) = ([0.0; HIDDEN], [0.0; HIDDEN]);
+        layer(obs, w0, b0, &mut h1, sigmoid);
+        layer(&h1, w1, b1, &mut h2, sigmoid);
+        layer(&h2, w2, b2, action, f64::tanh);
+    }
+
+    #[test]
+    fn bit_identical_to_per_output_sums() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+        for (o, a) in [(22, 20), (6, 3), (1, 1)] {
+            let c = Controller::new(o, a);
+            for _ in 0..200 {
+                let p: Vec<f64> = (0..c.n_params()).map(|_| rng.random_range(-5.0..5.0)).collect();
+                let x: Vec<f64> = (0..o).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let (mut got, mut want) = (vec![f64::NAN; a], vec![0.0; a]);
+                c.act(&p, &x, &mut got);
+                act_by_output(&c, &p, &x, &mut want);
+                assert_eq!(
+                    got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    want.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+                );
+            }
+        }
     }
 
     #[test]
