@@ -17,8 +17,17 @@ explicitly) and writes, overwriting:
     tests/fixtures/bic_policies.npz   closed-loop random controllers (params U[-5, 5]^213)
     tests/fixtures/bic_actions.npz    random-action sequences (U[-1, 1]^3, each held 5 steps)
 
-Each file holds N trajectories, selected from many seeded candidates so that the set covers the
-three outcomes: no contact with the cup, contact without catch, and caught (early termination).
+Each file holds N trajectories covering four outcomes, in this order: no contact with the cup
+("free"), contact without catch ("contact"), caught without touching ("caught"), caught after
+touching the cup ("caught_contact"); `--per-outcome` sets how many of each (default 2 2 1 1).
+- Controllers: the first candidates of each outcome in seed order, params drawn with
+  `np.random.Generator(PCG64(seed))`, seed = 0, 1, 2, ... (about 1 in 300 touches the cup).
+- Random actions: the contact-free ones are plain draws (PCG64(1_000_000 + seed)). Random
+  actions held 5 steps essentially never reach the cup (none in 20000 draws), so the others come
+  from a hill climb over one held-action sequence per seed (PCG64(2_000_000 + seed), see
+  `climb`): every sequence is still made of uniform actions held 5 steps; the climb only selects
+  which ones to keep.
+
 Arrays (NaN-padded after the last step reached, as `mbns rollout` writes):
 
     obs        (N, 301, 6)  observation after each env step, reset observation first
@@ -27,7 +36,7 @@ Arrays (NaN-padded after the last step reached, as `mbns rollout` writes):
     qpos, qvel (N, 301, 6)  MuJoCo state after each env step
     ncon, nefc, niter (N, 600)  contacts, constraint rows and Newton iterations of each mj_step
                             (-1 after the end)
-    seeds      (N,)         the candidate seed each trajectory was drawn from
+    seeds      (N,)         the PCG64 seed of the trajectory's candidate (or climb)
     params     (N, 213)     controller parameters (bic_policies.npz only)
     mujoco_version          the MuJoCo version that recorded the file
 
@@ -138,9 +147,18 @@ class Sim:
 
 
 def outcome(tr):
+    contact = (tr["ncon"] > 0).any()
     if tr["length"] < HORIZON:
-        return "caught"
-    return "contact" if (tr["ncon"] > 0).any() else "free"
+        return "caught_contact" if contact else "caught"
+    return "contact" if contact else "free"
+
+
+KINDS = ["free", "contact", "caught", "caught_contact"]
+
+
+def report(label, seed, tr):
+    print(f"{label}: seed {seed} -> {outcome(tr)} (length {tr['length']}, "
+          f"contact mj_steps {(tr['ncon'] > 0).sum()}, max rows {tr['nefc'].max()})", file=sys.stderr)
 
 
 def select(sim, make, want, max_candidates, label):
@@ -156,15 +174,49 @@ def select(sim, make, want, max_candidates, label):
             tr["seed"] = seed
             tr.update(extra)
             kept[kind].append(tr)
-            print(f"{label}: seed {seed} -> {kind} (length {tr['length']}, "
-                  f"contact steps {(tr['ncon'] > 0).sum()})", file=sys.stderr)
+            report(label, seed, tr)
         if all(len(kept[k]) >= want[k] for k in want):
             break
     print(f"{label}: {seed + 1} candidates, outcomes {counts}", file=sys.stderr)
-    for k in want:
-        if len(kept[k]) < want[k]:
-            print(f"{label}: WARNING only {len(kept[k])} '{k}' of {want[k]} wanted", file=sys.stderr)
-    return [tr for k in want for tr in kept[k]]
+    return kept
+
+
+def closeness(tr):
+    """How near the ball comes to the catch box: min over steps of the largest axis distance."""
+    o = tr["obs"][: tr["length"] + 1, :3]
+    return float(np.abs(o).max(axis=1).min())
+
+
+def climb(sim, seed, kept, want, budget, label):
+    """Random actions almost never reach the cup (none in 20000 draws): hill-climb one held-action
+    sequence instead. Start from a uniform draw; each candidate redraws 1-4 of the 60 held actions
+    uniformly in [-1, 1]^3 and is accepted when the ball gets at least as close to the catch box.
+    Every sequence visited is still uniform actions held 5 steps; the search only selects. The
+    first contact-without-catch and the first catch met along the way are kept if still wanted."""
+    rng = np.random.Generator(np.random.PCG64(2_000_000 + seed))
+    held = rng.uniform(-1.0, 1.0, (HORIZON // HOLD, ACT))
+
+    def run(h):
+        seq = np.repeat(h, HOLD, axis=0)
+        return sim.run(lambda t, o: [float(x) for x in seq[t]])
+
+    tr = run(held)
+    best = closeness(tr)
+    for it in range(budget):
+        cand = held.copy()
+        for b in rng.integers(0, len(held), rng.integers(1, 5)):
+            cand[b] = rng.uniform(-1.0, 1.0, ACT)
+        tr = run(cand)
+        kind = outcome(tr)
+        if kind != "free" and len(kept[kind]) < want[kind]:
+            tr["seed"] = 2_000_000 + seed
+            kept[kind].append(tr)
+            report(f"{label} (climb {seed}, candidate {it})", tr["seed"], tr)
+        if kind in ("caught", "caught_contact"):
+            return
+        c = closeness(tr)
+        if c <= best:
+            best, held = c, cand
 
 
 def save(path, trs, with_params):
@@ -189,12 +241,13 @@ def save(path, trs, with_params):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default=OUT, help="output directory (default tests/fixtures)")
-    ap.add_argument("--per-outcome", type=int, nargs=3, default=[2, 3, 3],
-                    metavar=("FREE", "CONTACT", "CAUGHT"),
+    ap.add_argument("--per-outcome", type=int, nargs=4, default=[2, 2, 1, 1],
+                    metavar=("FREE", "CONTACT", "CAUGHT", "CAUGHT_CONTACT"),
                     help="trajectories kept per outcome, for each of the two sets")
-    ap.add_argument("--max-candidates", type=int, default=200000)
+    ap.add_argument("--max-candidates", type=int, default=20000)
+    ap.add_argument("--climb-budget", type=int, default=3000)
     args = ap.parse_args()
-    want = dict(zip(["free", "contact", "caught"], args.per_outcome))
+    want = dict(zip(KINDS, args.per_outcome))
     os.makedirs(args.out, exist_ok=True)
     sim = Sim()
 
@@ -208,12 +261,29 @@ def main():
         rng = np.random.Generator(np.random.PCG64(1_000_000 + seed))
         held = rng.uniform(-1.0, 1.0, (HORIZON // HOLD, ACT))
         seq = np.repeat(held, HOLD, axis=0)
-        return (lambda t, o: [float(x) for x in seq[t]]), {}
+        return (lambda t, o: [float(x) for x in seq[t]]), {"seed": 1_000_000 + seed}
 
-    trs = select(sim, policy_candidate, want, args.max_candidates, "policies")
-    save(os.path.join(args.out, "bic_policies.npz"), trs, True)
-    trs = select(sim, actions_candidate, want, args.max_candidates, "actions")
-    save(os.path.join(args.out, "bic_actions.npz"), trs, False)
+    kept = select(sim, policy_candidate, want, args.max_candidates, "policies")
+    save(os.path.join(args.out, "bic_policies.npz"), flatten(kept, want, "policies"), True)
+
+    # Plain draws give the contact-free ones; the climb the others.
+    free_only = {k: (want[k] if k == "free" else 0) for k in KINDS}
+    kept = select(sim, actions_candidate, free_only, args.max_candidates, "actions")
+    for k in KINDS:
+        kept.setdefault(k, [])
+    for seed in range(1000):
+        if all(len(kept[k]) >= want[k] for k in KINDS):
+            break
+        climb(sim, seed, kept, want, args.climb_budget, "actions")
+    save(os.path.join(args.out, "bic_actions.npz"), flatten(kept, want, "actions"), False)
+
+
+def flatten(kept, want, label):
+    for k in KINDS:
+        if len(kept.get(k, [])) < want[k]:
+            print(f"{label}: WARNING only {len(kept.get(k, []))} '{k}' of {want[k]} wanted",
+                  file=sys.stderr)
+    return [tr for k in KINDS for tr in kept.get(k, [])[: want[k]]]
 
 
 if __name__ == "__main__":
