@@ -40,6 +40,26 @@ fn main() {
 
     let mut obs = [0.0; 6];
     let mut act = [0.0; 3];
+
+    // Checksum of every observation bit of the closed-loop runs: optimisations must keep it.
+    let mut sum = 0u64;
+    for i in 0..episodes {
+        let pr = &params[i * p..(i + 1) * p];
+        let mut ep = env.episode();
+        ep.reset(&mut obs);
+        loop {
+            ctrl.act(pr, &obs, &mut act);
+            let done = ep.step(&act, &mut obs);
+            for x in obs {
+                sum = sum.rotate_left(5) ^ x.to_bits();
+            }
+            if done {
+                break;
+            }
+        }
+    }
+    println!("checksum {sum:016x} ({episodes} episodes)");
+
     for round in 0..3 {
         // Closed loop, controller included.
         let (t0, c0) = (Instant::now(), cpu_ns());

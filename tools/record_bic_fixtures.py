@@ -17,9 +17,9 @@ explicitly) and writes, overwriting:
     tests/fixtures/bic_policies.npz   closed-loop random controllers (params U[-5, 5]^213)
     tests/fixtures/bic_actions.npz    random-action sequences (U[-1, 1]^3, each held 5 steps)
 
-Each file holds N trajectories covering four outcomes, in this order: no contact with the cup
-("free"), contact without catch ("contact"), caught without touching ("caught"), caught after
-touching the cup ("caught_contact"); `--per-outcome` sets how many of each (default 2 2 1 1).
+Each file holds N trajectories covering three outcomes, in this order: no contact with the cup
+("free"), contact without catch ("contact"), caught (early termination, with or without touching
+the cup first); `--per-outcome` sets how many of each (default 2 2 2).
 - Controllers: the first candidates of each outcome in seed order, params drawn with
   `np.random.Generator(PCG64(seed))`, seed = 0, 1, 2, ... (about 1 in 300 touches the cup).
 - Random actions: the contact-free ones are plain draws (PCG64(1_000_000 + seed)). Random
@@ -147,13 +147,12 @@ class Sim:
 
 
 def outcome(tr):
-    contact = (tr["ncon"] > 0).any()
     if tr["length"] < HORIZON:
-        return "caught_contact" if contact else "caught"
-    return "contact" if contact else "free"
+        return "caught"
+    return "contact" if (tr["ncon"] > 0).any() else "free"
 
 
-KINDS = ["free", "contact", "caught", "caught_contact"]
+KINDS = ["free", "contact", "caught"]
 
 
 def report(label, seed, tr):
@@ -212,7 +211,7 @@ def climb(sim, seed, kept, want, budget, label):
             tr["seed"] = 2_000_000 + seed
             kept[kind].append(tr)
             report(f"{label} (climb {seed}, candidate {it})", tr["seed"], tr)
-        if kind in ("caught", "caught_contact"):
+        if kind == "caught":
             return
         c = closeness(tr)
         if c <= best:
@@ -241,8 +240,8 @@ def save(path, trs, with_params):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default=OUT, help="output directory (default tests/fixtures)")
-    ap.add_argument("--per-outcome", type=int, nargs=4, default=[2, 2, 1, 1],
-                    metavar=("FREE", "CONTACT", "CAUGHT", "CAUGHT_CONTACT"),
+    ap.add_argument("--per-outcome", type=int, nargs=3, default=[2, 2, 2],
+                    metavar=("FREE", "CONTACT", "CAUGHT"),
                     help="trajectories kept per outcome, for each of the two sets")
     ap.add_argument("--max-candidates", type=int, default=20000)
     ap.add_argument("--climb-budget", type=int, default=3000)

@@ -272,10 +272,15 @@ impl Rows {
     }
 
     /// Constraint cost `sum 1/2 D jar^2` over rows with `jar < 0`, at `jar = J a - aref`.
-    fn constraint_cost(&self, a: &[f64; 6]) -> f64 {
+    /// `jar` is kept in `self.jar`, or in `self.jv` (free until the line search) when `into_jv`:
+    /// the solver starts from one of the two warmstart candidates.
+    #[inline(always)]
+    fn constraint_cost(&mut self, a: &[f64; 6], into_jv: bool) -> f64 {
         let mut s = 0.0;
+        let out = if into_jv { &mut self.jv } else { &mut self.jar };
         for i in 0..self.n {
             let jar = jdot(&self.w[i], a) - self.aref[i];
+            out[i] = jar;
             if jar < 0.0 {
                 s += 0.5 * self.d[i] * jar * jar;
             }
@@ -375,18 +380,51 @@ fn update_bracket(
 
 /// Factor of the reduced Newton Hessian. With `H = diag(M) + [[S, -S], [-S, S]]` and
 /// `S = sum D_i w_i w_i^T` over active rows, `H x = g` reduces to
-/// `(I + (1/mc + 1/mb) S) y = g_c/mc - g_b/mb` for `y = x_c - x_b`, a well-conditioned SPD 3×3
-/// system, then `x_c = (g_c - S y)/mc`, `x_b = (g_b + S y)/mb`.
-struct Hessian {
-    /// Upper triangle of `S`: s00, s01, s02, s11, s12, s22.
-    s: [f64; 6],
-    /// LDL^T of `I + c S`: l10, l20, l21 and the inverted pivots.
-    l: [f64; 3],
-    dinv: [f64; 3],
+/// `(I + c S) y = g_c/mc - g_b/mb` with `c = 1/mc + 1/mb` for `y = x_c - x_b`, a well-conditioned
+/// SPD 3×3 system, then `x_c = (g_c - S y)/mc`, `x_b = (g_b + S y)/mb`.
+enum Hessian {
+    /// No active row: `H = M`.
+    Mass,
+    /// One active row (the common case: the taut string): Sherman–Morrison,
+    /// `y = r - k (w.r) w` with `k = c D / (1 + c D |w|^2)`.
+    Rank1 { w: [f64; 3], d: f64, k: f64 },
+    /// Several: `S` (upper triangle s00, s01, s02, s11, s12, s22) and the LDL^T of `I + c S`
+    /// (l10, l20, l21 and the inverted pivots).
+    Full {
+        s: [f64; 6],
+        l: [f64; 3],
+        dinv: [f64; 3],
+    },
 }
+
+const HESS_C: f64 = INV_CUP_MASS + INV_BALL_MASS;
 
 impl Hessian {
     fn new(rows: &Rows) -> Self {
+        let mut count = 0;
+        let mut last = 0;
+        for i in 0..rows.n {
+            if rows.active[i] {
+                count += 1;
+                last = i;
+            }
+        }
+        match count {
+            0 => Hessian::Mass,
+            1 => {
+                let (w, d) = (rows.w[last], rows.d[last]);
+                let cd = HESS_C * d;
+                Hessian::Rank1 {
+                    w,
+                    d,
+                    k: cd / (1.0 + cd * dot3(&w, &w)),
+                }
+            }
+            _ => Self::full(rows),
+        }
+    }
+
+    fn full(rows: &Rows) -> Self {
         let mut s = [0.0; 6];
         for i in 0..rows.n {
             if rows.active[i] {
@@ -401,20 +439,19 @@ impl Hessian {
                 s[5] += dw[2] * w[2];
             }
         }
-        const C: f64 = INV_CUP_MASS + INV_BALL_MASS;
-        let a00 = 1.0 + C * s[0];
-        let a01 = C * s[1];
-        let a02 = C * s[2];
-        let a11 = 1.0 + C * s[3];
-        let a12 = C * s[4];
-        let a22 = 1.0 + C * s[5];
+        let a00 = 1.0 + HESS_C * s[0];
+        let a01 = HESS_C * s[1];
+        let a02 = HESS_C * s[2];
+        let a11 = 1.0 + HESS_C * s[3];
+        let a12 = HESS_C * s[4];
+        let a22 = 1.0 + HESS_C * s[5];
         let d0 = a00;
         let l10 = a01 / d0;
         let l20 = a02 / d0;
         let d1 = a11 - l10 * a01;
         let l21 = (a12 - l20 * a01) / d1;
         let d2 = a22 - l20 * a02 - l21 * (a12 - l20 * a01);
-        Hessian {
+        Hessian::Full {
             s,
             l: [l10, l20, l21],
             dinv: [1.0 / d0, 1.0 / d1, 1.0 / d2],
@@ -429,19 +466,29 @@ impl Hessian {
             g[1] * INV_CUP_MASS - g[4] * INV_BALL_MASS,
             g[2] * INV_CUP_MASS - g[5] * INV_BALL_MASS,
         ];
-        let [l10, l20, l21] = self.l;
-        let z0 = r[0];
-        let z1 = r[1] - l10 * z0;
-        let z2 = r[2] - l20 * z0 - l21 * z1;
-        let y2 = z2 * self.dinv[2];
-        let y1 = z1 * self.dinv[1] - l21 * y2;
-        let y0 = z0 * self.dinv[0] - l10 * y1 - l20 * y2;
-        let s = &self.s;
-        let sy = [
-            s[0] * y0 + s[1] * y1 + s[2] * y2,
-            s[1] * y0 + s[3] * y1 + s[4] * y2,
-            s[2] * y0 + s[4] * y1 + s[5] * y2,
-        ];
+        let sy = match self {
+            Hessian::Mass => return std::array::from_fn(|k| g[k] * INV_MASS[k]),
+            Hessian::Rank1 { w, d, k } => {
+                let kr = k * dot3(w, &r);
+                let y = [r[0] - kr * w[0], r[1] - kr * w[1], r[2] - kr * w[2]];
+                let dwy = d * dot3(w, &y);
+                [dwy * w[0], dwy * w[1], dwy * w[2]]
+            }
+            Hessian::Full { s, l, dinv } => {
+                let [l10, l20, l21] = *l;
+                let z0 = r[0];
+                let z1 = r[1] - l10 * z0;
+                let z2 = r[2] - l20 * z0 - l21 * z1;
+                let y2 = z2 * dinv[2];
+                let y1 = z1 * dinv[1] - l21 * y2;
+                let y0 = z0 * dinv[0] - l10 * y1 - l20 * y2;
+                [
+                    s[0] * y0 + s[1] * y1 + s[2] * y2,
+                    s[1] * y0 + s[3] * y1 + s[4] * y2,
+                    s[2] * y0 + s[4] * y1 + s[5] * y2,
+                ]
+            }
+        };
         [
             (g[0] - sy[0]) * INV_CUP_MASS,
             (g[1] - sy[1]) * INV_CUP_MASS,
@@ -478,20 +525,23 @@ fn solve(rows: &mut Rows, qs: &[f64; 6], a0: &[f64; 6], ws: &[f64; 6]) -> Soluti
     let n = rows.n;
 
     // Warmstart: the better of qacc_warmstart and qacc_smooth by total cost.
-    let mut cost_ws = rows.constraint_cost(ws);
+    // jar at qacc_warmstart goes to rows.jar, at qacc_smooth to rows.jv (free until the search).
+    let mut cost_ws = rows.constraint_cost(ws, false);
     let ma_ws = mul_m(ws);
     for k in 0..6 {
         cost_ws += 0.5 * (ma_ws[k] - qs[k]) * (ws[k] - a0[k]);
     }
-    let cost_sm = rows.constraint_cost(a0);
-    let mut a = if cost_ws > cost_sm { *a0 } else { *ws };
+    let cost_sm = rows.constraint_cost(a0, true);
+    let mut a = *ws;
+    let mut ma = ma_ws;
+    if cost_ws > cost_sm {
+        a = *a0;
+        ma = mul_m(&a);
+        rows.jar[..n].copy_from_slice(&rows.jv[..n]);
+    }
 
     // Initial state at a.
-    let mut ma = mul_m(&a);
-    for i in 0..n {
-        rows.jar[i] = jdot(&rows.w[i], &a) - rows.aref[i];
-        rows.active[i] = false;
-    }
+    rows.active[..n].fill(false);
     let (mut fc, _) = rows.update_constraint();
     let grad_of = |ma: &[f64; 6], fc: &[f64; 3]| -> [f64; 6] {
         [
