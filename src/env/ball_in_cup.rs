@@ -277,12 +277,13 @@ impl Rows {
     #[inline(always)]
     fn constraint_cost(&mut self, a: &[f64; 6], into_jv: bool) -> f64 {
         let mut s = 0.0;
+        let n = self.n;
         let out = if into_jv { &mut self.jv } else { &mut self.jar };
-        for i in 0..self.n {
-            let jar = jdot(&self.w[i], a) - self.aref[i];
-            out[i] = jar;
+        for (((o, w), aref), d) in out[..n].iter_mut().zip(&self.w).zip(&self.aref).zip(&self.d) {
+            let jar = jdot(w, a) - aref;
+            *o = jar;
             if jar < 0.0 {
-                s += 0.5 * self.d[i] * jar * jar;
+                s += 0.5 * d * jar * jar;
             }
         }
         s
