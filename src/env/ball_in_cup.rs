@@ -234,29 +234,38 @@ pub fn contact_frame(normal: [f64; 3]) -> [[f64; 3]; 3] {
 
 /// The constraint rows of one step and the solver's per-row scratch. Row `i` has Jacobian
 /// `[w_i, -w_i]`, inverse regulariser `D_i` and reference acceleration `aref_i`.
-struct Rows {
+///
+/// `CAP` is the capacity. `Rows<1>` always holds exactly one row: the string limit alone, the
+/// common case, for which the solver is compiled with every loop unrolled.
+struct Rows<const CAP: usize> {
     n: usize,
-    w: [[f64; 3]; MAX_ROWS],
-    d: [f64; MAX_ROWS],
-    aref: [f64; MAX_ROWS],
-    jar: [f64; MAX_ROWS],
-    jv: [f64; MAX_ROWS],
-    quad: [[f64; 3]; MAX_ROWS],
-    active: [bool; MAX_ROWS],
+    w: [[f64; 3]; CAP],
+    d: [f64; CAP],
+    aref: [f64; CAP],
+    jar: [f64; CAP],
+    jv: [f64; CAP],
+    quad: [[f64; 3]; CAP],
+    active: [bool; CAP],
 }
 
-impl Rows {
+impl<const CAP: usize> Rows<CAP> {
     fn new() -> Self {
         Rows {
             n: 0,
-            w: [[0.0; 3]; MAX_ROWS],
-            d: [0.0; MAX_ROWS],
-            aref: [0.0; MAX_ROWS],
-            jar: [0.0; MAX_ROWS],
-            jv: [0.0; MAX_ROWS],
-            quad: [[0.0; 3]; MAX_ROWS],
-            active: [false; MAX_ROWS],
+            w: [[0.0; 3]; CAP],
+            d: [0.0; CAP],
+            aref: [0.0; CAP],
+            jar: [0.0; CAP],
+            jv: [0.0; CAP],
+            quad: [[0.0; 3]; CAP],
+            active: [false; CAP],
         }
+    }
+
+    /// Number of rows, a compile-time 1 for `Rows<1>`.
+    #[inline(always)]
+    fn len(&self) -> usize {
+        if CAP == 1 { 1 } else { self.n }
     }
 
     /// Appends a one-sided row with Jacobian `[w, -w]` at distance `pos` (negative: violated).
@@ -277,7 +286,7 @@ impl Rows {
     #[inline(always)]
     fn constraint_cost(&mut self, a: &[f64; 6], into_jv: bool) -> f64 {
         let mut s = 0.0;
-        let n = self.n;
+        let n = self.len();
         let out = if into_jv { &mut self.jv } else { &mut self.jar };
         for (((o, w), aref), d) in out[..n].iter_mut().zip(&self.w).zip(&self.aref).zip(&self.d) {
             let jar = jdot(w, a) - aref;
@@ -295,7 +304,7 @@ impl Rows {
     fn update_constraint(&mut self) -> ([f64; 3], bool) {
         let mut fc = [0.0; 3];
         let mut changed = false;
-        for i in 0..self.n {
+        for i in 0..self.len() {
             let jar = self.jar[i];
             let active = jar < 0.0;
             changed |= active != self.active[i];
@@ -316,7 +325,7 @@ impl Rows {
     fn eval(&self, qg: &[f64; 2], alpha: f64, lsiter: &mut usize) -> Pnt {
         let mut cost = 0.0;
         let mut t = [0.0, qg[0], qg[1]];
-        for i in 0..self.n {
+        for i in 0..self.len() {
             let start = self.jar[i];
             let x = start + alpha * self.jv[i];
             let q = &self.quad[i];
@@ -358,8 +367,8 @@ impl Pnt {
 
 /// MuJoCo's `updateBracket`: moves bracket end `p` towards the candidates that keep the sign of
 /// its slope with a smaller magnitude, and evaluates its next Newton point if it moved.
-fn update_bracket(
-    rows: &Rows,
+fn update_bracket<const CAP: usize>(
+    rows: &Rows<CAP>,
     qg: &[f64; 2],
     lsiter: &mut usize,
     p: &mut Pnt,
@@ -401,10 +410,10 @@ enum Hessian {
 const HESS_C: f64 = INV_CUP_MASS + INV_BALL_MASS;
 
 impl Hessian {
-    fn new(rows: &Rows) -> Self {
+    fn new<const CAP: usize>(rows: &Rows<CAP>) -> Self {
         let mut count = 0;
         let mut last = 0;
-        for i in 0..rows.n {
+        for i in 0..rows.len() {
             if rows.active[i] {
                 count += 1;
                 last = i;
@@ -425,9 +434,9 @@ impl Hessian {
         }
     }
 
-    fn full(rows: &Rows) -> Self {
+    fn full<const CAP: usize>(rows: &Rows<CAP>) -> Self {
         let mut s = [0.0; 6];
-        for i in 0..rows.n {
+        for i in 0..rows.len() {
             if rows.active[i] {
                 let w = &rows.w[i];
                 let d = rows.d[i];
@@ -522,8 +531,8 @@ struct Solution {
 /// MuJoCo's warmstart choice followed by its primal Newton solver (`mj_solPrimal`), for the rows
 /// in `rows` (at least one). `qs` is `qfrc_smooth`, `a0` is `qacc_smooth`, `ws` is
 /// `qacc_warmstart`.
-fn solve(rows: &mut Rows, qs: &[f64; 6], a0: &[f64; 6], ws: &[f64; 6]) -> Solution {
-    let n = rows.n;
+fn solve<const CAP: usize>(rows: &mut Rows<CAP>, qs: &[f64; 6], a0: &[f64; 6], ws: &[f64; 6]) -> Solution {
+    let n = rows.len();
 
     // Warmstart: the better of qacc_warmstart and qacc_smooth by total cost.
     // jar at qacc_warmstart goes to rows.jar, at qacc_smooth to rows.jv (free until the search).
@@ -616,7 +625,12 @@ fn solve(rows: &mut Rows, qs: &[f64; 6], a0: &[f64; 6], ws: &[f64; 6]) -> Soluti
 
 /// MuJoCo's exact line search along `s` (`PrimalSearch`). Returns `None` when it gives a zero
 /// step, else the step, the improvement (minus the cost change) and `M s`. Fills `rows.jv`.
-fn line_search(rows: &mut Rows, qs: &[f64; 6], ma: &[f64; 6], s: &[f64; 6]) -> Option<(f64, f64, [f64; 6])> {
+fn line_search<const CAP: usize>(
+    rows: &mut Rows<CAP>,
+    qs: &[f64; 6],
+    ma: &[f64; 6],
+    s: &[f64; 6],
+) -> Option<(f64, f64, [f64; 6])> {
     let snorm = norm6(s);
     if snorm < MINVAL {
         return None;
@@ -626,7 +640,7 @@ fn line_search(rows: &mut Rows, qs: &[f64; 6], ma: &[f64; 6], s: &[f64; 6]) -> O
 
     // Quadratic pieces (PrimalPrepare); the Gauss constant term is not needed (shifted costs).
     let qg = [dot6(s, ma) - dot6(qs, s), 0.5 * dot6(s, &mv)];
-    for i in 0..rows.n {
+    for i in 0..rows.len() {
         let jv = jdot(&rows.w[i], s);
         rows.jv[i] = jv;
         let d = rows.d[i];
@@ -703,7 +717,9 @@ pub struct Physics {
     qacc_warmstart: [f64; 6],
     ncon: usize,
     iterations: usize,
-    rows: Rows,
+    rows: Rows<MAX_ROWS>,
+    /// The string limit alone (no contact), solved by the specialised one-row instance.
+    one: Rows<1>,
 }
 
 impl Default for Physics {
@@ -722,6 +738,7 @@ impl Physics {
             ncon: 0,
             iterations: 0,
             rows: Rows::new(),
+            one: Rows::new(),
         }
     }
 
@@ -859,13 +876,27 @@ impl Physics {
         self.ncon = ncon;
 
         // Constraint solve.
-        let (qacc, fc) = if rows.n == 0 {
-            self.iterations = 0;
-            (a0, [0.0; 3])
-        } else {
-            let sol = solve(rows, &qs, &a0, &self.qacc_warmstart);
-            self.iterations = sol.iterations;
-            (sol.qacc, sol.fc)
+        let sol = match rows.n {
+            0 => None,
+            1 => {
+                let one = &mut self.one;
+                one.n = 1;
+                one.w[0] = rows.w[0];
+                one.d[0] = rows.d[0];
+                one.aref[0] = rows.aref[0];
+                Some(solve(one, &qs, &a0, &self.qacc_warmstart))
+            }
+            _ => Some(solve(rows, &qs, &a0, &self.qacc_warmstart)),
+        };
+        let (qacc, fc) = match sol {
+            None => {
+                self.iterations = 0;
+                (a0, [0.0; 3])
+            }
+            Some(sol) => {
+                self.iterations = sol.iterations;
+                (sol.qacc, sol.fc)
+            }
         };
 
         // Euler, implicit in damping: (M + h B) qacc_E = qfrc_smooth + qfrc_constraint.
