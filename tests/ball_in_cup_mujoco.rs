@@ -35,6 +35,8 @@ struct Fixture {
     actions: Vec<f64>,
     lengths: Vec<i64>,
     ncon: Vec<i16>,
+    nefc: Vec<i16>,
+    niter: Vec<i16>,
     qpos: Vec<f64>,
     qvel: Vec<f64>,
     params: Option<Vec<f64>>,
@@ -64,6 +66,8 @@ fn load(name: &str) -> Fixture {
     let (_, actions) = read::<f64>(&mut npz, "actions");
     let (_, lengths) = read::<i64>(&mut npz, "lengths");
     let (_, ncon) = read::<i16>(&mut npz, "ncon");
+    let (_, nefc) = read::<i16>(&mut npz, "nefc");
+    let (_, niter) = read::<i16>(&mut npz, "niter");
     let (_, qpos) = read::<f64>(&mut npz, "qpos");
     let (_, qvel) = read::<f64>(&mut npz, "qvel");
     let params = npz
@@ -79,6 +83,8 @@ fn load(name: &str) -> Fixture {
         actions,
         lengths,
         ncon,
+        nefc,
+        niter,
         qpos,
         qvel,
         params,
@@ -91,6 +97,9 @@ struct Worst {
     prefix: (f64, usize),
     whole: (f64, usize),
     state: f64,
+    /// mj_steps with constraint rows, and how many of them took MuJoCo's number of iterations.
+    solves: usize,
+    same_iterations: usize,
 }
 
 impl Worst {
@@ -139,8 +148,9 @@ fn compare(f: &Fixture, i: usize, states: &[f64], len: usize, label: &str) -> (f
     (prefix, whole)
 }
 
-/// Open loop on the physics directly: also checks qpos/qvel and the contact count per mj_step.
-fn replay_physics(f: &Fixture, i: usize) -> (Vec<f64>, usize, f64) {
+/// Open loop on the physics directly: also checks qpos/qvel and the contact count per mj_step,
+/// and counts the steps whose Newton iterations agree with MuJoCo's.
+fn replay_physics(f: &Fixture, i: usize, worst: &mut Worst) -> (Vec<f64>, usize, f64) {
     let mut ph = Physics::new();
     let mut states = vec![f64::NAN; (HORIZON + 1) * OBS];
     ph.observe(&mut states[..OBS]);
@@ -155,9 +165,17 @@ fn replay_physics(f: &Fixture, i: usize) -> (Vec<f64>, usize, f64) {
         for k in 0..FRAME_SKIP {
             ph.step(&[a[0], a[1], a[2]]);
             let j = t * FRAME_SKIP + k;
+            let jj = i * HORIZON * FRAME_SKIP + j;
             if j < contact_end {
-                let want = f.ncon[i * HORIZON * FRAME_SKIP + j] as usize;
-                assert_eq!(ph.ncon(), want, "trajectory {i}: contacts in mj_step {j}");
+                assert_eq!(
+                    ph.ncon(),
+                    f.ncon[jj] as usize,
+                    "trajectory {i}: contacts in mj_step {j}"
+                );
+            }
+            if f.nefc[jj] > 0 {
+                worst.solves += 1;
+                worst.same_iterations += (ph.solver_iterations() as i16 == f.niter[jj]) as usize;
             }
         }
         ph.observe(&mut states[(t + 1) * OBS..(t + 2) * OBS]);
@@ -191,7 +209,7 @@ fn open_loop(f: &Fixture, label: &str) -> Worst {
         let (p, w) = compare(f, i, &states, len, label);
         worst.add(p, w, i);
         // The bare physics gives the same observations, and matches qpos/qvel.
-        let (states2, len2, sd) = replay_physics(f, i);
+        let (states2, len2, sd) = replay_physics(f, i, &mut worst);
         assert_eq!(len2, len);
         assert_eq!(states2[..(len + 1) * OBS], states[..(len + 1) * OBS]);
         worst.state = worst.state.max(sd);
@@ -229,8 +247,11 @@ fn report(label: &str, w: &Worst) {
         w.prefix.1,
         w.whole.0,
         w.whole.1,
-        if w.state > 0.0 {
-            format!(", qpos/qvel = {:.3e}", w.state)
+        if w.solves > 0 {
+            format!(
+                ", qpos/qvel = {:.3e}; Newton iterations as MuJoCo in {}/{} mj_steps with rows",
+                w.state, w.same_iterations, w.solves
+            )
         } else {
             String::new()
         }
@@ -253,4 +274,52 @@ fn random_actions_match_mujoco() {
     println!("bic_actions.npz: {}", describe(&f));
     let ol = open_loop(&f, "random actions");
     report("random actions, open loop", &ol);
+}
+
+/// Physics-level runs with up to 6 simultaneous contacts (`bic_multicontact.npz`): every mj_step
+/// of MuJoCo redone by the port from the same initial state, same controls.
+#[test]
+fn multiple_contacts_match_mujoco() {
+    let path = fixture("bic_multicontact.npz");
+    let mut npz = npyz::npz::NpzArchive::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let (shape, qpos) = read::<f64>(&mut npz, "qpos");
+    let (n, steps) = (shape[0] as usize, shape[1] as usize);
+    let (_, qvel) = read::<f64>(&mut npz, "qvel");
+    let (_, qpos0) = read::<f64>(&mut npz, "qpos0");
+    let (_, qvel0) = read::<f64>(&mut npz, "qvel0");
+    let (_, ctrl) = read::<f64>(&mut npz, "ctrl");
+    let (_, ncon) = read::<i16>(&mut npz, "ncon");
+    let (_, niter) = read::<i16>(&mut npz, "niter");
+    let (mut worst, mut max_con, mut iter_same, mut contact_steps) = (0.0f64, 0, 0, 0);
+    for i in 0..n {
+        let mut ph = Physics::new();
+        let q0: [f64; 6] = qpos0[i * 6..(i + 1) * 6].try_into().unwrap();
+        let v0: [f64; 6] = qvel0[i * 6..(i + 1) * 6].try_into().unwrap();
+        ph.set_state(q0, v0, [0.0; 6]);
+        for j in 0..steps {
+            let c = &ctrl[(i * steps + j) * 3..][..3];
+            ph.step(&[c[0], c[1], c[2]]);
+            let off = (i * steps + j) * 6;
+            for k in 0..6 {
+                worst = worst.max((ph.qpos()[k] - qpos[off + k]).abs());
+                worst = worst.max((ph.qvel()[k] - qvel[off + k]).abs());
+            }
+            assert_eq!(
+                ph.ncon() as i16,
+                ncon[i * steps + j],
+                "scenario {i}, mj_step {j}: contacts"
+            );
+            max_con = max_con.max(ph.ncon());
+            if ph.ncon() > 0 {
+                contact_steps += 1;
+                iter_same += (ph.solver_iterations() as i16 == niter[i * steps + j]) as usize;
+            }
+        }
+    }
+    println!(
+        "multi-contact mj_steps: max |d qpos|, |d qvel| = {worst:.3e} over {n} x {steps} steps, \
+         up to {max_con} contacts; Newton iterations equal to MuJoCo's in {iter_same}/{contact_steps} contact steps"
+    );
+    assert!(max_con >= 3);
+    assert!(worst <= PREFIX_TOL, "{worst:e}");
 }

@@ -16,6 +16,11 @@ explicitly) and writes, overwriting:
 
     tests/fixtures/bic_policies.npz   closed-loop random controllers (params U[-5, 5]^213)
     tests/fixtures/bic_actions.npz    random-action sequences (U[-1, 1]^3, each held 5 steps)
+    tests/fixtures/bic_multicontact.npz  physics-level runs with 3-4 simultaneous contacts (see
+                                      `multicontact`)
+
+(`--only policies|actions|multicontact` records one of them; the climb for the random actions
+takes the longest, about half an hour.)
 
 Each file holds N trajectories covering three outcomes, in this order: no contact with the cup
 ("free"), contact without catch ("contact"), caught (early termination, with or without touching
@@ -245,6 +250,8 @@ def main():
                     help="trajectories kept per outcome, for each of the two sets")
     ap.add_argument("--max-candidates", type=int, default=20000)
     ap.add_argument("--climb-budget", type=int, default=3000)
+    ap.add_argument("--only", choices=["policies", "actions", "multicontact"],
+                    help="record one file only (the others are left as they are)")
     args = ap.parse_args()
     want = dict(zip(KINDS, args.per_outcome))
     os.makedirs(args.out, exist_ok=True)
@@ -262,8 +269,13 @@ def main():
         seq = np.repeat(held, HOLD, axis=0)
         return (lambda t, o: [float(x) for x in seq[t]]), {"seed": 1_000_000 + seed}
 
-    kept = select(sim, policy_candidate, want, args.max_candidates, "policies")
-    save(os.path.join(args.out, "bic_policies.npz"), flatten(kept, want, "policies"), True)
+    if args.only in (None, "multicontact"):
+        multicontact(sim, os.path.join(args.out, "bic_multicontact.npz"))
+    if args.only in (None, "policies"):
+        kept = select(sim, policy_candidate, want, args.max_candidates, "policies")
+        save(os.path.join(args.out, "bic_policies.npz"), flatten(kept, want, "policies"), True)
+    if args.only not in (None, "actions"):
+        return
 
     # Plain draws give the contact-free ones; the climb the others.
     free_only = {k: (want[k] if k == "free" else 0) for k in KINDS}
@@ -275,6 +287,47 @@ def main():
             break
         climb(sim, seed, kept, want, args.climb_budget, "actions")
     save(os.path.join(args.out, "bic_actions.npz"), flatten(kept, want, "actions"), False)
+
+
+def multicontact(sim, path, scenarios=2, steps=300):
+    """Physics-level fixture for several simultaneous contacts, which random trajectories rarely
+    reach: the ball dropped into the cup near the bottom's centre (where four capsules cross),
+    with a random lateral offset and velocity, the cup driven by random controls held 10 mj_steps.
+    Stored per scenario: the initial qpos/qvel (qacc_warmstart = 0), ctrl per mj_step and the
+    MuJoCo state, ncon, nefc and Newton iterations after each mj_step."""
+    m, d = sim.m, sim.d
+    out = {k: [] for k in ["qpos0", "qvel0", "ctrl", "qpos", "qvel", "ncon", "nefc", "niter"]}
+    for sc in range(scenarios):
+        rng = np.random.Generator(np.random.PCG64(3_000_000 + sc))
+        rel = np.array([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01),
+                        -0.1 + 0.033 + rng.uniform(0.0, 0.01)])
+        qpos0 = np.array([0.0, 0.0, 0.0, rel[0], rel[1], 0.6 + rel[2] - 0.2])
+        qvel0 = np.concatenate([np.zeros(3), rng.uniform(-0.3, 0.3, 3)])
+        ctrl = np.repeat(rng.uniform(-1.0, 1.0, (steps // 10, 3)), 10, axis=0)
+        mujoco.mj_resetData(m, d)
+        d.qpos[:], d.qvel[:] = qpos0, qvel0
+        rec = {k: [] for k in ["qpos", "qvel", "ncon", "nefc", "niter"]}
+        for j in range(steps):
+            d.ctrl[:] = ctrl[j]
+            mujoco.mj_step(m, d)
+            rec["qpos"].append(d.qpos.copy())
+            rec["qvel"].append(d.qvel.copy())
+            rec["ncon"].append(d.ncon)
+            rec["nefc"].append(d.nefc)
+            rec["niter"].append(d.solver_niter[0])
+        out["qpos0"].append(qpos0)
+        out["qvel0"].append(qvel0)
+        out["ctrl"].append(ctrl)
+        for k in rec:
+            out[k].append(np.array(rec[k]))
+        print(f"multicontact: scenario {sc}: contacts per step up to {max(rec['ncon'])}, "
+              f"{sum(1 for c in rec['ncon'] if c >= 3)} steps with >= 3", file=sys.stderr)
+    arrays = {k: np.stack(v) for k, v in out.items()}
+    for k in ["ncon", "nefc", "niter"]:
+        arrays[k] = arrays[k].astype(np.int16)
+    arrays["mujoco_version"] = np.array(mujoco.__version__)
+    np.savez_compressed(path, **arrays)
+    print(f"wrote {path} ({os.path.getsize(path)} bytes)", file=sys.stderr)
 
 
 def flatten(kept, want, label):
