@@ -28,6 +28,9 @@ pub enum Error {
     /// An invalid value given by the user (a parameter, an option, a config key).
     #[error("{what}: {msg}")]
     Invalid { what: String, msg: String },
+    /// Model training diverged: the loss became NaN or infinite at an epoch.
+    #[error("model training diverged at epoch {epoch}: {msg}")]
+    Diverged { epoch: usize, msg: String },
 }
 
 impl Error {
