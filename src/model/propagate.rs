@@ -30,8 +30,9 @@ use crate::policy::Controller;
 use crate::rng::{Rng, task_rng};
 use crate::{Error, Result};
 
-/// Rows per chunk: enough for efficient matmuls, and 200 controllers split evenly over 2 cores.
-pub const CHUNK: usize = 50;
+/// Rows per chunk: 100 rows run the 500×500 layer ~10% faster than 50 (faer, AVX-512), and 200
+/// controllers (the study's offspring batch) split evenly over 2 cores.
+pub const CHUNK: usize = 100;
 
 /// How the next state is predicted from the members.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]

@@ -163,48 +163,110 @@ simd_fn! {
     }
 }
 
+/// Elements per block of [`gaussian_nll`]: the per-block scratch lives on the stack.
+const NLL_BLOCK: usize = 1024;
+
+/// Loss terms and gradients of `m` flat elements (one vector loop over the block).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn nll_block(
+    mu: &[f32],
+    raw: &[f32],
+    y: &[f32],
+    bounds: [f32; 2],
+    scale: f32,
+    terms: &mut [f32],
+    g_mu: &mut [f32],
+    g_ls: &mut [f32],
+) {
+    let [max, min] = bounds;
+    let it = mu
+        .iter()
+        .zip(raw)
+        .zip(y)
+        .zip(terms.iter_mut())
+        .zip(g_mu.iter_mut())
+        .zip(g_ls.iter_mut());
+    for (((((&mu, &raw), &y), t), gm), gl) in it {
+        let (sp1, sg1) = softplus_sigmoid(max - raw);
+        let ls1 = max - sp1;
+        let (sp2, sg2) = softplus_sigmoid(ls1 - min);
+        let ls = min + sp2;
+        let inv_var = exp(-2.0 * ls);
+        let e = mu - y;
+        let e2v = e * e * inv_var;
+        *t = e2v + 2.0 * ls;
+        *gm = scale * 2.0 * e * inv_var;
+        *gl = scale * (2.0 - 2.0 * e2v) * (sg1 * sg2);
+    }
+}
+
 simd_fn! {
     /// The study's Gaussian NLL (no constants) of rows `out = [mu (d), raw log-std (d)]` against
-    /// `y (d)`: returns the sum over rows (f64, row order) of `sum_j (mu - y)^2 e^{-2 ls} + 2 ls`,
-    /// with `ls` the soft-bounded log-std; if `g` is non-empty writes `scale ·` the gradient
-    /// with respect to `out` there.
+    /// `y (d)`: returns the sum over rows (f64, row order; each row summed in f32 in dimension
+    /// order) of `sum_j (mu - y)^2 e^{-2 ls} + 2 ls`, with `ls` the soft-bounded log-std; if `g` is
+    /// non-empty writes `scale ·` the gradient with respect to `out` there.
+    ///
+    /// Rows are gathered into flat blocks first: a loop over one row's `d` (22 for the arm) would
+    /// be too short to vectorise.
     pub fn gaussian_nll(out: &[f32], y: &[f32], d: usize, bounds: [f32; 2], scale: f32, g: &mut [f32]) -> f64 {
-        let [max, min] = bounds;
         let grad = !g.is_empty();
+        let n = y.len() / d;
         let mut total = 0.0f64;
-        let mut mu_g = [0.0f32; 64];
-        let mut ls_g = [0.0f32; 64];
-        let mut terms = [0.0f32; 64];
-        for (r, (o, yr)) in out.chunks_exact(2 * d).zip(y.chunks_exact(d)).enumerate() {
-            let (mu, raw) = o.split_at(d);
-            let mut row = 0.0f32;
-            // Blocks of 64 dimensions so that the per-row scratch lives on the stack.
-            let mut j0 = 0;
-            while j0 < d {
-                let w = (d - j0).min(64);
-                for j in 0..w {
-                    let (sp1, sg1) = softplus_sigmoid(max - raw[j0 + j]);
-                    let ls1 = max - sp1;
-                    let (sp2, sg2) = softplus_sigmoid(ls1 - min);
-                    let ls = min + sp2;
-                    let inv_var = exp(-2.0 * ls);
-                    let e = mu[j0 + j] - yr[j0 + j];
-                    let e2v = e * e * inv_var;
-                    terms[j] = e2v + 2.0 * ls;
-                    mu_g[j] = scale * 2.0 * e * inv_var;
-                    ls_g[j] = scale * (2.0 - 2.0 * e2v) * (sg1 * sg2);
+        let mut mu = [0.0f32; NLL_BLOCK];
+        let mut raw = [0.0f32; NLL_BLOCK];
+        let mut terms = [0.0f32; NLL_BLOCK];
+        let mut g_mu = [0.0f32; NLL_BLOCK];
+        let mut g_ls = [0.0f32; NLL_BLOCK];
+        if d > NLL_BLOCK {
+            // Very wide outputs: one row at a time, in blocks of dimensions.
+            for r in 0..n {
+                let (o, yr) = (&out[r * 2 * d..(r + 1) * 2 * d], &y[r * d..(r + 1) * d]);
+                let mut row = 0.0f32;
+                for j0 in (0..d).step_by(NLL_BLOCK) {
+                    let w = (d - j0).min(NLL_BLOCK);
+                    let (t, gm, gl) = (&mut terms[..w], &mut g_mu[..w], &mut g_ls[..w]);
+                    nll_block(&o[j0..j0 + w], &o[d + j0..d + j0 + w], &yr[j0..j0 + w], bounds, scale, t, gm, gl);
+                    for &t in t.iter() {
+                        row += t;
+                    }
+                    if grad {
+                        let gr = &mut g[r * 2 * d..(r + 1) * 2 * d];
+                        gr[j0..j0 + w].copy_from_slice(gm);
+                        gr[d + j0..d + j0 + w].copy_from_slice(gl);
+                    }
                 }
-                for &t in &terms[..w] {
-                    row += t;
-                }
-                if grad {
-                    let gr = &mut g[r * 2 * d..(r + 1) * 2 * d];
-                    gr[j0..j0 + w].copy_from_slice(&mu_g[..w]);
-                    gr[d + j0..d + j0 + w].copy_from_slice(&ls_g[..w]);
-                }
-                j0 += w;
+                total += row as f64;
             }
-            total += row as f64;
+            return total;
+        }
+        let rows_blk = NLL_BLOCK / d;
+        let mut r0 = 0;
+        while r0 < n {
+            let rb = rows_blk.min(n - r0);
+            let m = rb * d;
+            for r in 0..rb {
+                let o = &out[(r0 + r) * 2 * d..(r0 + r + 1) * 2 * d];
+                mu[r * d..(r + 1) * d].copy_from_slice(&o[..d]);
+                raw[r * d..(r + 1) * d].copy_from_slice(&o[d..]);
+            }
+            let (t, gm, gl) = (&mut terms[..m], &mut g_mu[..m], &mut g_ls[..m]);
+            nll_block(&mu[..m], &raw[..m], &y[r0 * d..r0 * d + m], bounds, scale, t, gm, gl);
+            for r in 0..rb {
+                let mut row = 0.0f32;
+                for &v in &t[r * d..(r + 1) * d] {
+                    row += v;
+                }
+                total += row as f64;
+            }
+            if grad {
+                for r in 0..rb {
+                    let gr = &mut g[(r0 + r) * 2 * d..(r0 + r + 1) * 2 * d];
+                    gr[..d].copy_from_slice(&gm[r * d..(r + 1) * d]);
+                    gr[d..].copy_from_slice(&gl[r * d..(r + 1) * d]);
+                }
+            }
+            r0 += rb;
         }
         total
     }
