@@ -10,6 +10,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod init;
+pub mod model;
 pub mod policy;
 pub mod rng;
 
