@@ -9,6 +9,7 @@ pub mod data;
 pub mod env;
 pub mod error;
 pub mod init;
+pub mod ns;
 pub mod policy;
 pub mod rng;
 
