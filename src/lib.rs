@@ -9,8 +9,10 @@ pub mod data;
 pub mod env;
 pub mod error;
 pub mod eval;
+pub mod experiment;
 pub mod init;
 pub mod model;
+pub mod ns;
 pub mod policy;
 pub mod rng;
 
