@@ -63,7 +63,10 @@ fn gather_writes_transitions_and_is_reproducible() {
         assert_eq!(sa, vec![n as usize, 3]);
         assert!(act.iter().all(|x| (-1.0..=1.0).contains(x)));
         let mut reset = [0.0; 6];
-        mbns::env::make("ball_in_cup").unwrap().episode().reset(&mut reset);
+        mbns::env::make("ball_in_cup")
+            .unwrap()
+            .episode()
+            .reset(&mut reset);
         // Each episode starts from the reset state, and consecutive transitions chain.
         for t in 0..n as usize {
             if t == 0 || episode[t] != episode[t - 1] {

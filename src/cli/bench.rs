@@ -25,6 +25,12 @@ pub struct BenchArgs {
 enum What {
     /// Real-environment steps per second (closed-loop random controllers, one core).
     Env,
+    /// One gradient step of the default ensemble (batch 512 per member), both environments.
+    Train,
+    /// 200 controllers rolled out closed loop on the default ensemble's mean, 100 steps.
+    Rollout,
+    /// Novelty Search on the real arm, 100 generations × 200 offspring.
+    Ns,
 }
 
 struct Line {
@@ -62,6 +68,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let repeats = a.repeats.max(1);
     let lines = match a.what {
         What::Env => bench_env(repeats)?,
+        What::Train => bench_train()?,
+        What::Rollout => bench_rollout()?,
+        What::Ns => bench_ns(repeats)?,
     };
     emit(&lines, a.json);
     Ok(())
@@ -105,4 +114,87 @@ fn bench_env(repeats: usize) -> Result<Vec<Line>> {
         });
     }
     Ok(out)
+}
+
+fn dims(name: &str) -> Result<(usize, usize)> {
+    let e = env::make(name)?;
+    Ok((e.obs_dim(), e.act_dim()))
+}
+
+/// Median training-step time and GFLOP/s of the default ensemble for each environment's dims.
+fn bench_train() -> Result<Vec<Line>> {
+    let mut out = vec![];
+    for name in ["redundant_arm", "ball_in_cup"] {
+        let (o, a) = dims(name)?;
+        let b = crate::model::bench::train_step(o, a, &crate::model::TrainConfig::default(), 40);
+        out.push(Line {
+            name: format!("{name}.train_step_ms"),
+            value: b.median_ms,
+            unit: "ms",
+        });
+        out.push(Line {
+            name: format!("{name}.train_gflops"),
+            value: b.gflops,
+            unit: "GFLOP/s",
+        });
+        if let Some(g) = b.gflops_cpu {
+            out.push(Line {
+                name: format!("{name}.train_gflops_per_cpu"),
+                value: g,
+                unit: "GFLOP/s",
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Closed-loop policy-steps per second on the default ensemble's mean.
+fn bench_rollout() -> Result<Vec<Line>> {
+    let mut out = vec![];
+    for name in ["redundant_arm", "ball_in_cup"] {
+        let (o, a) = dims(name)?;
+        let b = crate::model::bench::rollout_bench(o, a, &crate::model::TrainConfig::default(), 200, 100, 10);
+        out.push(Line {
+            name: format!("{name}.model_rollout_policy_steps_per_s"),
+            value: b.policy_steps_per_s,
+            unit: "policy-steps/s",
+        });
+        out.push(Line {
+            name: format!("{name}.model_rollout_gflops"),
+            value: b.model_gflops,
+            unit: "GFLOP/s",
+        });
+    }
+    Ok(out)
+}
+
+/// Wall-clock seconds of NS on the real arm (100 generations × 200 offspring) and its split.
+fn bench_ns(repeats: usize) -> Result<Vec<Line>> {
+    let e = env::make("redundant_arm")?;
+    let mut secs = vec![];
+    let mut eval = vec![];
+    let mut nov = vec![];
+    for r in 0..repeats.min(3) {
+        let (s, recs) = crate::ns::bench_ns_real(e.as_ref(), 100, 200, r as u64)?;
+        secs.push(s);
+        eval.push(recs.iter().map(|g| g.eval_seconds).sum::<f64>());
+        nov.push(recs.iter().map(|g| g.novelty_seconds).sum::<f64>());
+    }
+    Ok(vec![
+        Line {
+            name: "redundant_arm.ns_100x200_s".into(),
+            value: median(&secs),
+            unit: "s",
+        },
+        Line {
+            name: "redundant_arm.ns_100x200_eval_s".into(),
+            value: median(&eval),
+            unit: "s",
+        },
+        Line {
+            name: "redundant_arm.ns_100x200_novelty_s".into(),
+            value: median(&nov),
+            unit: "s",
+        },
+    ])
 }

@@ -4,6 +4,7 @@
 //! caused by the user's input (files, names, values) — which is every error the library returns.
 
 mod bench;
+mod pipeline;
 mod progress;
 
 use std::path::PathBuf;
@@ -32,6 +33,14 @@ enum Cmd {
     Rollout(RolloutArgs),
     /// Gather transitions on a real environment with an initializer (random actions, policies, ...).
     Gather(GatherArgs),
+    /// Train the probabilistic ensemble on gathered transitions.
+    Train(pipeline::TrainArgs),
+    /// The study's prediction errors of a model on test trajectories.
+    Eval(pipeline::EvalArgs),
+    /// Novelty Search on the real environment or on a learned model.
+    Ns(pipeline::NsArgs),
+    /// The full model-based NS loop from a TOML configuration, with checkpoints and resume.
+    Run(pipeline::RunArgs),
     /// Measure speed; prints a table, or one JSON object per line with --json.
     Bench(bench::BenchArgs),
 }
@@ -73,7 +82,7 @@ struct GatherArgs {
 
 /// Parses `key=value` options into a serde struct through TOML, so types and unknown keys are
 /// checked with errors that name the key.
-fn parse_opts<T: serde::de::DeserializeOwned>(section: &str, opts: &[String]) -> Result<T> {
+pub(crate) fn parse_opts<T: serde::de::DeserializeOwned>(section: &str, opts: &[String]) -> Result<T> {
     let mut doc = String::new();
     for o in opts {
         let Some((k, v)) = o.split_once('=') else {
@@ -130,6 +139,10 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Envs => envs(),
         Cmd::Rollout(a) => rollout(a, cli.quiet),
         Cmd::Gather(a) => gather(a, cli.quiet),
+        Cmd::Train(a) => pipeline::train(a, cli.quiet),
+        Cmd::Eval(a) => pipeline::eval(a),
+        Cmd::Ns(a) => pipeline::ns(a, cli.quiet),
+        Cmd::Run(a) => pipeline::run(a, cli.quiet),
         Cmd::Bench(a) => bench::run(a),
     }
 }
@@ -184,8 +197,9 @@ fn rollout(a: RolloutArgs, quiet: bool) -> Result<()> {
     let bar = progress::spinner(quiet, &format!("rolling out {n} controllers on {}", env.name()));
     let tr = policy::rollout(env.as_ref(), &params);
     bar.finish_and_clear();
-    data::npz::write_npz(&a.out, &data::trajectory_arrays(&tr))
-        .with_context(|| format!("writing {}", a.out.display()))?;
+    let mut arrays = data::trajectory_arrays(&tr);
+    arrays.push(("env", data::npz::Array::string(env.name())));
+    data::npz::write_npz(&a.out, &arrays).with_context(|| format!("writing {}", a.out.display()))?;
     if !quiet {
         let steps: usize = tr.lengths.iter().sum();
         eprintln!("{n} trajectories, {steps} steps → {}", a.out.display());

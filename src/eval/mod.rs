@@ -23,6 +23,44 @@ pub trait ClosedLoop {
     fn rollout(&self, params: &[f64], init: &[f64], steps: usize, traj: &mut [f64]);
 }
 
+/// The ensemble as a [`ClosedLoop`] model, propagating with `mode`.
+pub struct ModelClosedLoop<'m> {
+    model: &'m crate::model::EnsembleModel,
+    mode: crate::model::Propagation,
+    seed: u64,
+}
+
+impl<'m> ModelClosedLoop<'m> {
+    /// Rollouts on `model`; `seed` feeds the stochastic propagation modes.
+    pub fn new(model: &'m crate::model::EnsembleModel, mode: crate::model::Propagation, seed: u64) -> Self {
+        Self { model, mode, seed }
+    }
+}
+
+impl ClosedLoop for ModelClosedLoop<'_> {
+    fn obs_dim(&self) -> usize {
+        self.model.obs_dim
+    }
+    fn act_dim(&self) -> usize {
+        self.model.act_dim
+    }
+    fn rollout(&self, params: &[f64], init: &[f64], steps: usize, traj: &mut [f64]) {
+        let ctrl = Controller::new(self.model.obs_dim, self.model.act_dim);
+        let mut fin = vec![0.0; init.len()];
+        crate::model::rollout(
+            self.model,
+            &ctrl,
+            params,
+            init,
+            steps,
+            self.mode,
+            self.seed,
+            &mut fin,
+            Some(traj),
+        );
+    }
+}
+
 /// Mean, standard deviation (population), median and count of a sample.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Stats {

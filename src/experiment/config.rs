@@ -14,7 +14,7 @@ use crate::ns::NsConfig;
 use crate::{Error, Result};
 
 /// Everything a run needs.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RunConfig {
     /// The run seed; every component derives its own from it.
@@ -30,20 +30,6 @@ pub struct RunConfig {
     pub eval: EvalSection,
 }
 
-impl Default for RunConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            env: EnvSection::default(),
-            init: InitSection::default(),
-            model: TrainConfig::default(),
-            ns: NsConfig::default(),
-            loop_: LoopSection::default(),
-            eval: EvalSection::default(),
-        }
-    }
-}
-
 /// `[env]`
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -54,7 +40,9 @@ pub struct EnvSection {
 
 impl Default for EnvSection {
     fn default() -> Self {
-        Self { name: "redundant_arm".into() }
+        Self {
+            name: "redundant_arm".into(),
+        }
     }
 }
 
@@ -72,7 +60,11 @@ pub struct InitSection {
 
 impl Default for InitSection {
     fn default() -> Self {
-        Self { method: "random-actions".into(), episodes: 10, options: InitParams::default() }
+        Self {
+            method: "random-actions".into(),
+            episodes: 10,
+            options: InitParams::default(),
+        }
     }
 }
 
@@ -131,7 +123,9 @@ pub struct EvalSection {
 
 impl Default for EvalSection {
     fn default() -> Self {
-        Self { horizons: vec![1, 20] }
+        Self {
+            horizons: vec![1, 20],
+        }
     }
 }
 
@@ -153,7 +147,9 @@ impl RunConfig {
     /// Parses TOML text; the error message names the key (and line) at fault.
     pub fn from_toml(text: &str) -> std::result::Result<Self, String> {
         toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+            let line = e
+                .span()
+                .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
             match line {
                 Some(l) => format!("line {l}: {}", e.message()),
                 None => e.message().to_string(),
@@ -176,14 +172,20 @@ impl RunConfig {
             return Err(Error::invalid("loop.retrain_every", "must be at least 1"));
         }
         if l.transfer == Transfer::MostNovel && l.n_transfer == 0 {
-            return Err(Error::invalid("loop.n_transfer", "must be at least 1 with transfer = \"most-novel\""));
+            return Err(Error::invalid(
+                "loop.n_transfer",
+                "must be at least 1 with transfer = \"most-novel\"",
+            ));
         }
         if let Some(b) = l.real_budget
             && b <= self.init.episodes
         {
             return Err(Error::invalid(
                 "loop.real_budget",
-                format!("{b} leaves nothing after the {} initial episodes", self.init.episodes),
+                format!(
+                    "{b} leaves nothing after the {} initial episodes",
+                    self.init.episodes
+                ),
             ));
         }
         if self.eval.horizons.iter().any(|&h| h == 0 || h > env.horizon()) {
@@ -192,7 +194,11 @@ impl RunConfig {
                 format!("{:?}: each must be in 1..={}", self.eval.horizons, env.horizon()),
             ));
         }
-        Ok(CheckedRunConfig { cfg: self.clone(), ns, train })
+        Ok(CheckedRunConfig {
+            cfg: self.clone(),
+            ns,
+            train,
+        })
     }
 
     /// The configuration as TOML, every default written out.
@@ -211,12 +217,22 @@ pub fn annotated(cfg: &RunConfig) -> String {
     for line in body.lines() {
         let note = match line.trim() {
             "[env]" => Some("# The real environment (`mbns envs` lists them)."),
-            "[init]" => Some("# The initializer that gathers the first model's data; episodes count as real evaluations."),
-            "[init.options]" => Some("# Initializer parameters: repeat (random actions hold), rarph_fraction, beta (coloured noise), ..."),
+            "[init]" => Some(
+                "# The initializer that gathers the first model's data; episodes count as real evaluations.",
+            ),
+            "[init.options]" => Some(
+                "# Initializer parameters: repeat (random actions hold), rarph_fraction, beta (coloured noise), ...",
+            ),
             "[model]" => Some("# The probabilistic ensemble and its training (protocol.md defaults)."),
-            "[ns]" => Some("# Novelty Search on the model: mu, lambda, generations per search, k, archive, mutation."),
-            "[loop]" => Some("# The MB-NS loop: iterations = 0 is the study (bootstrap, search on the model, evaluate the archive)."),
-            "[eval]" => Some("# Prediction-error horizons reported each iteration (the full horizon is always added)."),
+            "[ns]" => Some(
+                "# Novelty Search on the model: mu, lambda, generations per search, k, archive, mutation.",
+            ),
+            "[loop]" => Some(
+                "# The MB-NS loop: iterations = 0 is the study (bootstrap, search on the model, evaluate the archive).",
+            ),
+            "[eval]" => Some(
+                "# Prediction-error horizons reported each iteration (the full horizon is always added).",
+            ),
             _ => None,
         };
         if let Some(n) = note {

@@ -16,7 +16,7 @@ use super::config::{CheckedRunConfig, Transfer};
 use crate::data::npz::{Array, Npz, write_npz};
 use crate::data::{TestTrajectories, Transitions, read_transitions, transition_arrays};
 use crate::env::Env;
-use crate::eval::{ModelClosedLoop, Stats, prediction_errors};
+use crate::eval::{ModelClosedLoop, prediction_errors};
 use crate::model::{EnsembleModel, Propagator, train};
 use crate::ns::{CoverageGrid, ModelEvaluator, NsResult, traj::append_rows};
 use crate::policy::{Trajectories, rollout};
@@ -34,8 +34,6 @@ pub struct IterationMetrics {
     pub iteration: usize,
     /// Real episodes run so far, the initial data included.
     pub real_evaluations: usize,
-    /// Real-environment steps so far.
-    pub real_steps: usize,
     pub real_archive_size: usize,
     pub real_archive_coverage: f64,
     /// Individuals sent to the real environment this iteration.
@@ -187,17 +185,28 @@ fn train_model(
         progress.tick(&format!("epoch {} holdout {:.4}", e.epoch, e.holdout_loss))
     })?;
     let s = &model.summary;
-    Ok((model.clone(), (s.epochs, s.holdout_loss, t0.elapsed().as_secs_f64())))
+    Ok((
+        model.clone(),
+        (s.epochs, s.holdout_loss, t0.elapsed().as_secs_f64()),
+    ))
 }
 
 /// Runs (or resumes) the loop into `dir`. Returns the summary; writes every output file.
-pub fn run(cfg: &CheckedRunConfig, dir: &Path, resume: bool, progress: &mut dyn RunProgress) -> Result<Summary> {
+pub fn run(
+    cfg: &CheckedRunConfig,
+    dir: &Path,
+    resume: bool,
+    progress: &mut dyn RunProgress,
+) -> Result<Summary> {
     let c = &cfg.cfg;
     let env = crate::env::make(&c.env.name)?;
     let env = env.as_ref();
-    let paths = RunPaths { dir: dir.to_path_buf() };
+    let paths = RunPaths {
+        dir: dir.to_path_buf(),
+    };
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    std::fs::write(dir.join("config.toml"), c.to_toml()).map_err(|e| Error::io(dir.join("config.toml"), e))?;
+    std::fs::write(dir.join("config.toml"), c.to_toml())
+        .map_err(|e| Error::io(dir.join("config.toml"), e))?;
 
     let mut st = match (resume, paths.latest_ckpt()) {
         (true, Some((_, p))) => load_checkpoint(&p, env)?,
@@ -214,11 +223,20 @@ pub fn run(cfg: &CheckedRunConfig, dir: &Path, resume: bool, progress: &mut dyn 
         let t0 = Instant::now();
         progress.phase(k, "search", c.ns.generations as u64 + 1);
         let seed_model = derive_seed(derive_seed(c.seed, STREAM_MODEL), k as u64);
-        let mut ev = ModelEvaluator::new(&st.model, env, c.loop_.propagation, c.ns.novelty_aggregation, seed_model)?;
-        let res: NsResult =
-            crate::ns::run(env, &mut ev, &c.ns, derive_seed(derive_seed(c.seed, STREAM_NS), k as u64), &mut |r| {
-                progress.tick(&format!("gen {} archive {}", r.generation, r.archive_size))
-            })?;
+        let mut ev = ModelEvaluator::new(
+            &st.model,
+            env,
+            c.loop_.propagation,
+            c.ns.novelty_aggregation,
+            seed_model,
+        )?;
+        let res: NsResult = crate::ns::run(
+            env,
+            &mut ev,
+            &c.ns,
+            derive_seed(derive_seed(c.seed, STREAM_NS), k as u64),
+            &mut |r| progress.tick(&format!("gen {} archive {}", r.generation, r.archive_size)),
+        )?;
         let search_seconds = t0.elapsed().as_secs_f64();
         let archive = res.archive.trajectories();
 
@@ -243,15 +261,24 @@ pub fn run(cfg: &CheckedRunConfig, dir: &Path, resume: bool, progress: &mut dyn 
         // Metrics of this iteration, against the real archive before it grows.
         let d = env.bd_dim();
         let bd_err: Vec<f64> = (0..real.n)
-            .map(|i| chosen.bd_of(i).iter().zip(real.bd_of(i)).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt())
+            .map(|i| {
+                chosen
+                    .bd_of(i)
+                    .iter()
+                    .zip(real.bd_of(i))
+                    .map(|(a, b)| (a - b) * (a - b))
+                    .sum::<f64>()
+                    .sqrt()
+            })
             .collect();
         let (q1, med, q3) = quartiles(&bd_err);
-        let mut grid = CoverageGrid::new(env.bd_bounds(), grid_cells);
-        grid.insert(&st.real.bd);
+        let grid = CoverageGrid::new(env.bd_bounds(), grid_cells);
+        let held: std::collections::HashSet<usize> =
+            st.real.bd.chunks_exact(d).filter_map(|b| grid.cell(b)).collect();
+        let novel = |bd: &[f64]| grid.cell(bd).is_none_or(|c| !held.contains(&c));
         let mut conf = [0usize; 4];
         for i in 0..real.n {
-            let nm = grid.cell(chosen.bd_of(i)).is_none_or(|cell| !grid.contains(cell));
-            let nr = grid.cell(real.bd_of(i)).is_none_or(|cell| !grid.contains(cell));
+            let (nm, nr) = (novel(chosen.bd_of(i)), novel(real.bd_of(i)));
             conf[match (nm, nr) {
                 (true, true) => 0,
                 (true, false) => 1,
@@ -261,14 +288,19 @@ pub fn run(cfg: &CheckedRunConfig, dir: &Path, resume: bool, progress: &mut dyn 
         }
         let test = TestTrajectories::from_trajectories(&real);
         let cl = ModelClosedLoop::new(&st.model, c.loop_.propagation, seed_model ^ 0x5eed);
-        let pe = if real.n > 0 { summaries(&prediction_errors(&cl, &test, &c.eval.horizons)?.horizons) } else { vec![] };
+        let pe = if real.n > 0 {
+            summaries(&prediction_errors(&cl, &test, &c.eval.horizons)?.horizons)
+        } else {
+            vec![]
+        };
         let disagreement = mean_disagreement(&st.model, &chosen);
 
         st.real_evaluations += real.n;
         let n_before = st.real.n;
         let all: Vec<usize> = (0..real.n).collect();
         append_rows(&mut st.real, &real, &all);
-        st.real_iteration.extend(std::iter::repeat_n(k as u64, st.real.n - n_before));
+        st.real_iteration
+            .extend(std::iter::repeat_n(k as u64, st.real.n - n_before));
         st.data.extend_from(&real);
         let mut cov = CoverageGrid::new(env.bd_bounds(), grid_cells);
         cov.insert(&st.real.bd);
@@ -278,7 +310,6 @@ pub fn run(cfg: &CheckedRunConfig, dir: &Path, resume: bool, progress: &mut dyn 
         let m = IterationMetrics {
             iteration: k,
             real_evaluations: st.real_evaluations,
-            real_steps: st.data.len(),
             real_archive_size: st.real.n,
             real_archive_coverage: cov.coverage(),
             transferred: real.n,
@@ -300,7 +331,6 @@ pub fn run(cfg: &CheckedRunConfig, dir: &Path, resume: bool, progress: &mut dyn 
             search_seconds,
             real_eval_seconds,
         };
-        let _ = d;
         progress.iteration(&m);
         st.metrics.push(m);
         st.model_archive = Some(archive.clone());
@@ -308,7 +338,10 @@ pub fn run(cfg: &CheckedRunConfig, dir: &Path, resume: bool, progress: &mut dyn 
 
         // Retrain for the next search, if there is one.
         st.pending_train = (0, f64::NAN, 0.0);
-        if st.done <= c.loop_.iterations && st.real_evaluations < budget && st.done % c.loop_.retrain_every == 0 {
+        if st.done <= c.loop_.iterations
+            && st.real_evaluations < budget
+            && st.done % c.loop_.retrain_every == 0
+        {
             let warm = if c.loop_.warm_start { Some(&st.model) } else { None };
             let (model, info) = train_model(cfg, env, &st.data, st.done, warm, progress)?;
             st.model = model;
@@ -367,7 +400,10 @@ fn mean_disagreement(model: &EnsembleModel, tr: &Trajectories) -> f64 {
 
 fn traj_arrays(tr: &Trajectories, iteration: &[u64]) -> Vec<(&'static str, Array)> {
     let mut a = crate::data::trajectory_arrays(tr);
-    a.push(("iteration", Array::i64(&[tr.n], iteration.iter().map(|&g| g as i64).collect())));
+    a.push((
+        "iteration",
+        Array::i64(&[tr.n], iteration.iter().map(|&g| g as i64).collect()),
+    ));
     a
 }
 
@@ -382,7 +418,10 @@ fn read_traj(path: &Path, env: &dyn Env) -> Result<(Trajectories, Vec<u64>)> {
     let n = ss[0];
     let mut tr = Trajectories::empty(env, n, sp[1]);
     if tr.states.len() != states.len() || tr.params.len() != params.len() || tr.bd.len() != bd.len() {
-        return Err(Error::bad_file(path, "checkpoint arrays do not match the environment"));
+        return Err(Error::bad_file(
+            path,
+            "checkpoint arrays do not match the environment",
+        ));
     }
     tr.states = states;
     tr.actions = actions;
@@ -403,7 +442,10 @@ struct CkptState {
 fn save_checkpoint(paths: &RunPaths, st: &State) -> Result<()> {
     let root = paths.dir.join("checkpoints");
     std::fs::create_dir_all(&root).map_err(|e| Error::io(&root, e))?;
-    let tmp = tempfile::Builder::new().prefix(".partial-").tempdir_in(&root).map_err(|e| Error::io(&root, e))?;
+    let tmp = tempfile::Builder::new()
+        .prefix(".partial-")
+        .tempdir_in(&root)
+        .map_err(|e| Error::io(&root, e))?;
     let t = tmp.path();
     write_npz(t.join("data.npz"), &transition_arrays(&st.data))?;
     st.model.save(t.join("model.mbns"))?;
@@ -411,7 +453,11 @@ fn save_checkpoint(paths: &RunPaths, st: &State) -> Result<()> {
     if let Some(ma) = &st.model_archive {
         write_npz(t.join("model_archive.npz"), &traj_arrays(ma, &vec![0; ma.n]))?;
     }
-    let lines: String = st.metrics.iter().map(|m| serde_json::to_string(m).unwrap_or_default() + "\n").collect();
+    let lines: String = st
+        .metrics
+        .iter()
+        .map(|m| serde_json::to_string(m).unwrap_or_default() + "\n")
+        .collect();
     std::fs::write(t.join("metrics.jsonl"), lines).map_err(|e| Error::io(t, e))?;
     let cs = CkptState {
         done: st.done,
@@ -419,8 +465,11 @@ fn save_checkpoint(paths: &RunPaths, st: &State) -> Result<()> {
         pending_train: st.pending_train,
         has_model_archive: st.model_archive.is_some(),
     };
-    std::fs::write(t.join("state.json"), serde_json::to_string_pretty(&cs).unwrap_or_default())
-        .map_err(|e| Error::io(t, e))?;
+    std::fs::write(
+        t.join("state.json"),
+        serde_json::to_string_pretty(&cs).unwrap_or_default(),
+    )
+    .map_err(|e| Error::io(t, e))?;
     let dst = paths.ckpt(st.done);
     let kept = tmp.keep();
     std::fs::rename(&kept, &dst).map_err(|e| Error::io(&dst, e))?;
@@ -438,8 +487,11 @@ fn load_checkpoint(dir: &Path, env: &dyn Env) -> Result<State> {
     let data = read_transitions(dir.join("data.npz"))?;
     let model = EnsembleModel::load(dir.join("model.mbns"))?;
     let (real, real_iteration) = read_traj(&dir.join("real.npz"), env)?;
-    let model_archive =
-        if cs.has_model_archive { Some(read_traj(&dir.join("model_archive.npz"), env)?.0) } else { None };
+    let model_archive = if cs.has_model_archive {
+        Some(read_traj(&dir.join("model_archive.npz"), env)?.0)
+    } else {
+        None
+    };
     let mp = dir.join("metrics.jsonl");
     let text = std::fs::read_to_string(&mp).map_err(|e| Error::io(&mp, e))?;
     let metrics = text
@@ -461,8 +513,14 @@ fn load_checkpoint(dir: &Path, env: &dyn Env) -> Result<State> {
 
 fn write_outputs(cfg: &CheckedRunConfig, env: &dyn Env, paths: &RunPaths, st: &State) -> Result<Summary> {
     let d = &paths.dir;
-    let lines: String = st.metrics.iter().map(|m| serde_json::to_string(m).unwrap_or_default() + "\n").collect();
-    crate::data::npz::write_atomic(&d.join("metrics.jsonl"), |w| std::io::Write::write_all(w, lines.as_bytes()))?;
+    let lines: String = st
+        .metrics
+        .iter()
+        .map(|m| serde_json::to_string(m).unwrap_or_default() + "\n")
+        .collect();
+    crate::data::npz::write_atomic(&d.join("metrics.jsonl"), |w| {
+        std::io::Write::write_all(w, lines.as_bytes())
+    })?;
     write_npz(d.join("archive.npz"), &traj_arrays(&st.real, &st.real_iteration))?;
     if let Some(ma) = &st.model_archive {
         write_npz(d.join("model_archive.npz"), &traj_arrays(ma, &vec![0; ma.n]))?;
@@ -484,6 +542,8 @@ fn write_outputs(cfg: &CheckedRunConfig, env: &dyn Env, paths: &RunPaths, st: &S
         final_prediction_errors: last.map_or(vec![], |m| m.prediction_errors.clone()),
     };
     let js = serde_json::to_string_pretty(&summary).unwrap_or_default();
-    crate::data::npz::write_atomic(&d.join("summary.json"), |w| std::io::Write::write_all(w, js.as_bytes()))?;
+    crate::data::npz::write_atomic(&d.join("summary.json"), |w| {
+        std::io::Write::write_all(w, js.as_bytes())
+    })?;
     Ok(summary)
 }

@@ -20,6 +20,7 @@
 pub mod archive;
 pub mod emitter;
 pub mod evaluator;
+pub mod model_evaluator;
 pub mod novelty;
 pub mod output;
 pub mod search;
@@ -28,6 +29,7 @@ pub mod traj;
 pub use archive::{AddStrategy, Archive};
 pub use emitter::{Emitter, Mutation};
 pub use evaluator::{EnvEvaluator, Evaluation, Evaluator, MemberDescriptors};
+pub use model_evaluator::ModelEvaluator;
 pub use novelty::Aggregation;
 pub use output::write_outputs;
 pub use search::{
