@@ -400,7 +400,10 @@ pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> io:
 }
 
 fn write_array<W: Write + Seek>(npz: &mut npyz::npz::NpzWriter<W>, name: &str, a: &Array) -> io::Result<()> {
-    let opts = zip::write::FileOptions::default().compression_method(zip::CompressionMethod::Deflated);
+    // A fixed timestamp: the same arrays always give the same bytes.
+    let opts = zip::write::FileOptions::default()
+        .compression_method(zip::CompressionMethod::Deflated)
+        .last_modified_time(zip::DateTime::default());
     let shape: Vec<u64> = a.shape.iter().map(|&d| d as u64).collect();
     match &a.data {
         Data::F64(v) => npz

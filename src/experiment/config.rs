@@ -147,12 +147,26 @@ impl RunConfig {
     /// Parses TOML text; the error message names the key (and line) at fault.
     pub fn from_toml(text: &str) -> std::result::Result<Self, String> {
         toml::from_str(text).map_err(|e| {
-            let line = e
-                .span()
-                .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
-            match line {
-                Some(l) => format!("line {l}: {}", e.message()),
-                None => e.message().to_string(),
+            let Some(span) = e.span() else {
+                return e.message().to_string();
+            };
+            let start = span.start.min(text.len());
+            let line_no = text[..start].matches('\n').count() + 1;
+            // The section and key the error points at, e.g. `ns.mu`.
+            let section = text[..start]
+                .lines()
+                .rev()
+                .find_map(|l| l.trim().strip_prefix('[').and_then(|l| l.strip_suffix(']')))
+                .map(|s| format!("{s}."))
+                .unwrap_or_default();
+            let key = text
+                .lines()
+                .nth(line_no - 1)
+                .and_then(|l| l.split_once('='))
+                .map(|(k, _)| k.trim());
+            match key {
+                Some(k) if !k.starts_with('[') => format!("line {line_no}: {section}{k}: {}", e.message()),
+                _ => format!("line {line_no}: {}", e.message()),
             }
         })
     }

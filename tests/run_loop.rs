@@ -1,0 +1,210 @@
+//! `mbns run` end to end: every output, resume after SIGKILL, bad configurations.
+
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use mbns::data::npz::Npz;
+
+const SMALL: &str = r#"
+seed = 3
+[env]
+name = "redundant_arm"
+[init]
+method = "rarph"
+episodes = 5
+[model]
+members = 3
+hidden = [32, 32]
+max_epochs = 15
+[ns]
+mu = 12
+lambda = 24
+generations = 4
+k = 5
+[loop]
+iterations = 3
+transfer = "most-novel"
+n_transfer = 6
+real_budget = 40
+"#;
+
+fn mbns(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mbns"))
+        .args(args)
+        .output()
+        .expect("runs mbns")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// metrics.jsonl without the wall-clock fields, which legitimately differ between runs.
+fn metrics_without_times(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().retain(|k, _| !k.ends_with("_seconds"));
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn a_small_run_writes_every_output_with_consistent_metrics() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("small.toml");
+    std::fs::write(&cfg, SMALL).unwrap();
+    let out = dir.path().join("out");
+    let o = mbns(&["run", s(&cfg), "--out", s(&out), "--quiet"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // The resolved configuration parses back to the same values, defaults written out.
+    let resolved = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    let back = mbns::experiment::RunConfig::from_toml(&resolved).unwrap();
+    let orig = mbns::experiment::RunConfig::from_toml(SMALL).unwrap();
+    assert_eq!(back, orig);
+    assert!(resolved.contains("weight_decay") && resolved.contains("lambda_add"));
+
+    let m = metrics_without_times(&out);
+    assert_eq!(m.len(), 4, "bootstrap search + 3 refinement iterations");
+    let mut prev_evals = 5;
+    for (k, line) in m.iter().enumerate() {
+        assert_eq!(line["iteration"], k);
+        let evals = line["real_evaluations"].as_u64().unwrap();
+        let transferred = line["transferred"].as_u64().unwrap();
+        assert_eq!(evals, prev_evals + transferred);
+        assert!(transferred <= 6);
+        prev_evals = evals;
+        let q1 = line["bd_error_q1"].as_f64().unwrap();
+        let med = line["bd_error_median"].as_f64().unwrap();
+        let q3 = line["bd_error_q3"].as_f64().unwrap();
+        assert!(0.0 <= q1 && q1 <= med && med <= q3, "{line}");
+        let pe = line["prediction_errors"].as_array().unwrap();
+        let hs: Vec<&str> = pe.iter().map(|h| h["horizon"].as_str().unwrap()).collect();
+        assert_eq!(hs, ["1", "20", "full"]);
+        assert!(pe.iter().all(|h| h["mean"].as_f64().unwrap().is_finite()));
+        let conf: u64 = [
+            "novel_model_and_real",
+            "novel_model_only",
+            "novel_real_only",
+            "novel_neither",
+        ]
+        .iter()
+        .map(|k| line[k].as_u64().unwrap())
+        .sum();
+        assert_eq!(conf, transferred);
+        assert!(line["disagreement"].as_f64().unwrap() >= 0.0);
+        assert!(line["real_archive_coverage"].as_f64().unwrap() > 0.0);
+    }
+    assert!(prev_evals <= 40);
+
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["real_evaluations"].as_u64().unwrap(), prev_evals);
+    assert_eq!(summary["iterations"], 4);
+
+    let archive = Npz::read(out.join("archive.npz")).unwrap();
+    let n = archive.floats("params").unwrap().0[0];
+    assert_eq!(n as u64, prev_evals - 5);
+    assert_eq!(archive.floats("states").unwrap().0, vec![n, 251, 22]);
+    let data = Npz::read(out.join("data.npz")).unwrap();
+    let (_, lengths) = data.ints("lengths").unwrap();
+    assert_eq!(
+        lengths.len() as u64,
+        prev_evals,
+        "one episode per real evaluation"
+    );
+    let model_archive = Npz::read(out.join("model_archive.npz")).unwrap();
+    assert_eq!(model_archive.floats("states").unwrap().0[1..], [251, 22]);
+    let model = mbns::model::EnsembleModel::load(out.join("model.mbns")).unwrap();
+    assert_eq!(model.env, "redundant_arm");
+    assert_eq!(model.members(), 3);
+}
+
+#[test]
+fn a_killed_run_resumes_to_the_same_results() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("small.toml");
+    std::fs::write(&cfg, SMALL).unwrap();
+    let full = dir.path().join("full");
+    let o = mbns(&["run", s(&cfg), "--out", s(&full), "--quiet"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    // Kill a second run once its first iteration is checkpointed, then resume it.
+    let cut = dir.path().join("cut");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_mbns"))
+        .args(["run", s(&cfg), "--out", s(&cut), "--quiet"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let first = cut.join("checkpoints").join("iter-0001");
+    while !first.exists() && t0.elapsed() < Duration::from_secs(300) {
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert!(!cut.join("summary.json").exists() || first.exists());
+    let o = mbns(&["run", "--resume", s(&cut), "--quiet"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    for f in [
+        "summary.json",
+        "archive.npz",
+        "model_archive.npz",
+        "data.npz",
+        "model.mbns",
+    ] {
+        let same = std::fs::read(full.join(f)).unwrap() == std::fs::read(cut.join(f)).unwrap();
+        assert!(same, "{f} differs after resume");
+    }
+    assert_eq!(metrics_without_times(&full), metrics_without_times(&cut));
+}
+
+#[test]
+fn bad_configurations_are_one_line_errors_and_create_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        ("[loop]\nbogus_key = 1\n", "bogus_key"),
+        ("[ns]\nmu = \"many\"\n", "mu"),
+        ("[init]\nepisodes = 0\n", "init.episodes"),
+        ("[ns]\nk = 100000\n", "ns.k"),
+        ("[env]\nname = \"mars_rover\"\n", "mars_rover"),
+        ("[model]\nlr = -1.0\n", "lr"),
+        ("[loop]\nreal_budget = 3\n", "loop.real_budget"),
+        ("[eval]\nhorizons = [0]\n", "eval.horizons"),
+    ];
+    for (i, (text, needle)) in cases.iter().enumerate() {
+        let cfg = dir.path().join(format!("bad{i}.toml"));
+        std::fs::write(&cfg, text).unwrap();
+        let out = dir.path().join(format!("out{i}"));
+        let o = mbns(&["run", s(&cfg), "--out", s(&out)]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{text}: {err}");
+        assert!(err.contains(needle), "'{needle}' in: {err}");
+        assert!(err.trim().lines().count() <= 3, "{err}");
+        assert!(!out.exists(), "{text}: the output folder must not be created");
+    }
+    let o = mbns(&["run", s(&dir.path().join("missing.toml"))]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("missing.toml"));
+}
+
+#[test]
+fn print_config_round_trips() {
+    let o = mbns(&["run", "--print-config"]);
+    assert!(o.status.success());
+    let text = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(
+        mbns::experiment::RunConfig::from_toml(&text).unwrap(),
+        mbns::experiment::RunConfig::default()
+    );
+}
