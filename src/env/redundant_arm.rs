@@ -138,26 +138,39 @@ impl RedundantArm {
 
     /// Joint points (`n + 1`, base first, end effector last) of the angles `theta`:
     /// `phi_i = π/2 + Σ_{j≤i} θ_j` (a running sum), `p_{i+1} = p_i + L (cos φ_i, sin φ_i)`.
-    #[inline(always)]
     pub fn forward_kinematics(&self, theta: &[f64], points: &mut [[f64; 2]]) {
+        let (mut xs, mut ys) = (vec![0.0; self.n + 1], vec![0.0; self.n + 1]);
+        self.fk(theta, &mut xs, &mut ys);
+        for ((p, x), y) in points.iter_mut().zip(xs).zip(ys) {
+            *p = [x, y];
+        }
+    }
+
+    /// [`Self::forward_kinematics`] into separate x and y arrays, without allocating.
+    #[inline(always)]
+    fn fk(&self, theta: &[f64], xs: &mut [f64], ys: &mut [f64]) {
         debug_assert_eq!(theta.len(), self.n);
-        debug_assert_eq!(points.len(), self.n + 1);
+        debug_assert!(xs.len() == self.n + 1 && ys.len() == self.n + 1);
         const CHUNK: usize = 32;
         let (mut x, mut y) = (BASE[0], BASE[1]);
-        points[0] = BASE;
+        (xs[0], ys[0]) = (x, y);
         let mut sum = 0.0;
         let (mut phi, mut sin, mut cos) = ([0.0; CHUNK], [0.0; CHUNK], [0.0; CHUNK]);
-        for (th, pts) in theta.chunks(CHUNK).zip(points[1..].chunks_mut(CHUNK)) {
+        for ((th, cx), cy) in theta
+            .chunks(CHUNK)
+            .zip(xs[1..].chunks_mut(CHUNK))
+            .zip(ys[1..].chunks_mut(CHUNK))
+        {
             let k = th.len();
             for (t, f) in th.iter().zip(&mut phi) {
                 sum += t;
                 *f = FRAC_PI_2 + sum;
             }
             sin_cos_all(&phi[..k], &mut sin[..k], &mut cos[..k]);
-            for ((p, s), c) in pts.iter_mut().zip(&sin).zip(&cos) {
+            for (((px, py), s), c) in cx.iter_mut().zip(cy.iter_mut()).zip(&sin).zip(&cos) {
                 x += self.seg * c;
                 y += self.seg * s;
-                *p = [x, y];
+                (*px, *py) = (x, y);
             }
         }
     }
@@ -172,51 +185,44 @@ impl RedundantArm {
             omega: vec![0.0; n],
             next: vec![0.0; n],
             acc: vec![0.0; n],
-            pts: vec![[0.0; 2]; n + 1],
-            next_pts: vec![[0.0; 2]; n + 1],
             xs: vec![0.0; n + 1],
             ys: vec![0.0; n + 1],
+            next_xs: vec![0.0; n + 1],
+            next_ys: vec![0.0; n + 1],
             ts: 0,
             violation: None,
         }
     }
 
-    /// The first check that `next_pts` fails, moving from `cur_pts` with last-joint speed
-    /// `omega_last`; `xs`, `ys` are scratch.
+    /// The first check that the candidate joint points `(nx, ny)` fail, moving from the end
+    /// effector `ee` with last-joint speed `omega_last`.
     #[inline(always)]
-    fn check(
-        &self,
-        cur_pts: &[[f64; 2]],
-        next_pts: &[[f64; 2]],
-        omega_last: f64,
-        xs: &mut [f64],
-        ys: &mut [f64],
-    ) -> Option<Violation> {
+    fn check(&self, ee: [f64; 2], nx: &[f64], ny: &[f64], omega_last: f64) -> Option<Violation> {
         let n = self.n;
-        let dx = next_pts[n][0] - cur_pts[n][0];
-        let dy = next_pts[n][1] - cur_pts[n][1];
+        let dx = nx[n] - ee[0];
+        let dy = ny[n] - ee[1];
         if (dx * dx + dy * dy).sqrt() / 2.0 + omega_last > MAX_SPEED {
             return Some(Violation::Speed);
         }
         // Arena, then walls: both scans are branch-free over all points (same verdict as the
         // spec's early-exit loops, which only differ in when they stop).
         let mut out = false;
-        for p in next_pts {
-            out |= !(0.0 <= p[0] && p[0] < 1.0 && 0.0 <= p[1] && p[1] < 1.0);
+        for (&x, &y) in nx.iter().zip(ny) {
+            out |= !((0.0 <= x) & (x < 1.0) & (0.0 <= y) & (y < 1.0));
         }
         if out {
             return Some(Violation::Arena);
         }
         let mut inside = false;
         for &[x1, y1, x2, y2] in &self.rects {
-            for &[px, py] in next_pts {
-                inside |= (x1 < px) & (px < x2) & (y1 < py) & (py < y2);
+            for (&x, &y) in nx.iter().zip(ny) {
+                inside |= (x1 < x) & (x < x2) & (y1 < y) & (y < y2);
             }
         }
         if inside {
             return Some(Violation::Wall);
         }
-        if self_collides(next_pts, self.radius, xs, ys) {
+        if self_collides(nx, ny, self.radius) {
             return Some(Violation::SelfCollision);
         }
         None
@@ -231,26 +237,18 @@ impl RedundantArm {
 /// `fl(|x_i - x_j|) > r`, and then `fl(|x_i - x_j| + |y_i - y_j|) >= fl(|x_i - x_j|) > r` (rounding is
 /// monotone), so it could not have collided; every other pair is tested with the same symmetric
 /// expression. The sort and the early break only prune pairs that cannot collide. Without them the
-/// test is a branch-free sweep over structure-of-arrays copies `xs`, `ys` (scratch, `n + 1` long),
-/// which is faster for 21 points than sorting. (The test module checks it against a literal
-/// sorted scan on tie-heavy point sets.)
+/// test is a branch-free sweep over the points' x and y arrays, which is faster for 21 points than
+/// sorting. (The test module checks it against a literal sorted scan on tie-heavy point sets.)
 #[inline(always)]
-fn self_collides(points: &[[f64; 2]], r: f64, xs: &mut [f64], ys: &mut [f64]) -> bool {
-    for ((x, y), p) in xs.iter_mut().zip(ys.iter_mut()).zip(points) {
-        *x = p[0];
-        *y = p[1];
-    }
+fn self_collides(xs: &[f64], ys: &[f64], r: f64) -> bool {
+    let mut hit = false;
     for i in 0..xs.len() {
         let (xi, yi) = (xs[i], ys[i]);
-        let mut hit = false;
         for (xj, yj) in xs[i + 1..].iter().zip(&ys[i + 1..]) {
             hit |= (xi - xj).abs() + (yi - yj).abs() < r;
         }
-        if hit {
-            return true;
-        }
     }
-    false
+    hit
 }
 
 /// `sin` and `cos` of every angle: musl/fdlibm's kernels after a three-step Cody–Waite
@@ -338,12 +336,12 @@ pub struct ArmEpisode<'a> {
     omega: Vec<f64>,
     next: Vec<f64>,
     acc: Vec<f64>,
-    /// Joint points of `theta`.
-    pts: Vec<[f64; 2]>,
-    next_pts: Vec<[f64; 2]>,
-    /// Scratch for the self-collision test.
+    /// Joint points of `theta`, x and y.
     xs: Vec<f64>,
     ys: Vec<f64>,
+    /// Joint points of the candidate `next`.
+    next_xs: Vec<f64>,
+    next_ys: Vec<f64>,
     ts: usize,
     violation: Option<Violation>,
 }
@@ -365,8 +363,14 @@ impl ArmEpisode<'_> {
     }
 
     /// Joint points of the current state (base first, end effector last).
-    pub fn points(&self) -> &[[f64; 2]] {
-        &self.pts
+    pub fn points(&self) -> Vec<[f64; 2]> {
+        self.xs.iter().zip(&self.ys).map(|(&x, &y)| [x, y]).collect()
+    }
+
+    /// The end effector of the current state.
+    pub fn end_effector(&self) -> [f64; 2] {
+        let n = self.env.n;
+        [self.xs[n], self.ys[n]]
     }
 
     /// The check that ended the episode, if an illegal move did.
@@ -383,7 +387,7 @@ impl ArmEpisode<'_> {
         self.omega.copy_from_slice(omega);
         self.ts = ts;
         self.violation = None;
-        self.env.forward_kinematics(&self.theta, &mut self.pts);
+        self.env.fk(&self.theta, &mut self.xs, &mut self.ys);
         self.observe(obs);
     }
 
@@ -422,13 +426,12 @@ impl ArmEpisode<'_> {
             {
                 *nx = (t + w * DT + c).clamp(-JOINT_LIMIT, JOINT_LIMIT);
             }
-            env.forward_kinematics(&self.next, &mut self.next_pts);
+            env.fk(&self.next, &mut self.next_xs, &mut self.next_ys);
             let v = env.check(
-                &self.pts,
-                &self.next_pts,
+                self.end_effector(),
+                &self.next_xs,
+                &self.next_ys,
                 self.omega[n - 1],
-                &mut self.xs,
-                &mut self.ys,
             );
             if v.is_some() {
                 self.violation = v;
@@ -439,7 +442,8 @@ impl ArmEpisode<'_> {
                 *w = (nx - t) / DT;
             }
             std::mem::swap(&mut self.theta, &mut self.next);
-            std::mem::swap(&mut self.pts, &mut self.next_pts);
+            std::mem::swap(&mut self.xs, &mut self.next_xs);
+            std::mem::swap(&mut self.ys, &mut self.next_ys);
         }
         self.ts += 1;
         self.observe(obs);
@@ -453,8 +457,8 @@ impl ArmEpisode<'_> {
         for (o, t) in obs.iter_mut().zip(&self.theta) {
             *o = t / PI;
         }
-        obs[n] = self.pts[n][0];
-        obs[n + 1] = self.pts[n][1];
+        obs[n] = self.xs[n];
+        obs[n + 1] = self.ys[n];
     }
 }
 
@@ -464,7 +468,7 @@ impl Episode for ArmEpisode<'_> {
         self.omega.fill(0.0);
         self.ts = 0;
         self.violation = None;
-        self.env.forward_kinematics(&self.theta, &mut self.pts);
+        self.env.fk(&self.theta, &mut self.xs, &mut self.ys);
         self.observe(obs);
     }
 
@@ -991,8 +995,8 @@ mod tests {
                     ]
                 })
                 .collect();
-            let (mut xs, mut ys) = (vec![0.0; 21], vec![0.0; 21]);
-            let got = self_collides(&pts, r, &mut xs, &mut ys);
+            let (xs, ys): (Vec<f64>, Vec<f64>) = pts.iter().map(|p| (p[0], p[1])).unzip();
+            let got = self_collides(&xs, &ys, r);
             let want = naive::collides(pts.iter().map(|p| (p[0], p[1])).collect(), r);
             assert_eq!(got, want, "{pts:?}");
             if got { hits += 1 } else { misses += 1 }
