@@ -208,7 +208,7 @@ impl RedundantArm {
         // spec's early-exit loops, which only differ in when they stop).
         let mut out = false;
         for (&x, &y) in nx.iter().zip(ny) {
-            out |= !((0.0 <= x) & (x < 1.0) & (0.0 <= y) & (y < 1.0));
+            out |= !((0.0..1.0).contains(&x) & (0.0..1.0).contains(&y));
         }
         if out {
             return Some(Violation::Arena);
