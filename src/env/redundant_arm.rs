@@ -138,6 +138,7 @@ impl RedundantArm {
 
     /// Joint points (`n + 1`, base first, end effector last) of the angles `theta`:
     /// `phi_i = π/2 + Σ_{j≤i} θ_j` (a running sum), `p_{i+1} = p_i + L (cos φ_i, sin φ_i)`.
+    /// Allocates scratch; episodes use an allocation-free version of the same computation.
     pub fn forward_kinematics(&self, theta: &[f64], points: &mut [[f64; 2]]) {
         let (mut xs, mut ys) = (vec![0.0; self.n + 1], vec![0.0; self.n + 1]);
         self.fk(theta, &mut xs, &mut ys);

@@ -128,8 +128,11 @@ impl InitParams {
 
 /// A registry entry: name, one-line description, constructor (parameters already checked).
 pub struct InitEntry {
+    /// The name `make` and config files use.
     pub name: &'static str,
+    /// One line for `--help` and listings.
     pub about: &'static str,
+    /// The constructor; `make` checks the parameters before calling it.
     pub make: fn(&InitParams) -> Box<dyn Initializer>,
 }
 
