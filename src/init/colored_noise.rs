@@ -7,8 +7,11 @@
 //! `s_k = f_k^(-beta/2)` (flat below `fmin`, which is at least `1 / N`), real and imaginary parts
 //! of each Fourier coefficient drawn `N(0, s_k²)`, the DC (and, for even `N`, Nyquist) coefficient
 //! made real with its real part times `√2`, an inverse real FFT, and a division by the theoretical
-//! standard deviation `2 √(Σ_{k≥1} w_k²) / N` (`w_k = s_k`, the last one halved for even `N`) so
-//! the series has unit variance in expectation.
+//! standard deviation `2 √(Σ_{k≥1} w_k²) / N` (`w_k = s_k`, the last one halved for even `N`).
+//! The series then has unit variance around its own mean in expectation; its mean is the DC term,
+//! a random offset left in as the package does (a second moment of `1 + s_0² / (2 Σ w_k²)`, about
+//! 1.07 for pink noise over 1024 steps). A golden test feeds the package and this port the same
+//! normals (`scripts/colored_noise_reference.py`).
 
 use std::sync::Arc;
 
@@ -97,12 +100,26 @@ impl PowerLaw {
     /// Draws one series into `out` (length `n`, or strided: `out[t * stride]`), using `buf` as
     /// FFT workspace.
     pub fn draw(&self, rng: &mut Rng, buf: &mut Workspace, out: &mut [f64], stride: usize) {
+        self.draw_with(|| StandardNormal.sample(rng), buf, out, stride);
+    }
+
+    /// [`Self::draw`] from any source of standard normals, consumed in the package's order: the
+    /// real parts of all `n/2 + 1` coefficients, then all the imaginary parts (the DC and Nyquist
+    /// ones are drawn and then zeroed, as there).
+    pub fn draw_with(
+        &self,
+        mut normal: impl FnMut() -> f64,
+        buf: &mut Workspace,
+        out: &mut [f64],
+        stride: usize,
+    ) {
         let (n, nf) = (self.n, self.amp.len());
         let spec = &mut buf.spec;
         for (c, s) in spec[..nf].iter_mut().zip(&self.amp) {
-            let re: f64 = StandardNormal.sample(rng);
-            let im: f64 = StandardNormal.sample(rng);
-            *c = Complex::new(s * re, s * im);
+            *c = Complex::new(s * normal(), 0.0);
+        }
+        for (c, s) in spec[..nf].iter_mut().zip(&self.amp) {
+            c.im = s * normal();
         }
         if n % 2 == 0 {
             spec[nf - 1] = Complex::new(spec[nf - 1].re * 2f64.sqrt(), 0.0);
@@ -163,19 +180,19 @@ mod tests {
     use crate::init::test_util::check_layout;
 
     /// Least-squares slope of log power against log frequency, from the periodogram averaged
-    /// over `m` series of length `n`.
+    /// over `m` series of length `n`; and the mean variance of a series around its own mean.
     fn spectrum_slope(beta: f64, n: usize, m: usize) -> (f64, f64) {
         let noise = PowerLaw::new(n, beta, 0.0).unwrap();
         let mut ws = noise.workspace();
         let mut rng = crate::rng::task_rng(17, beta.to_bits());
         let fwd = FftPlanner::new().plan_fft_forward(n);
         let mut power = vec![0.0; n / 2 + 1];
-        let (mut sum, mut sum2) = (0.0, 0.0);
+        let mut within = 0.0;
         let mut x = vec![0.0; n];
         for _ in 0..m {
             noise.draw(&mut rng, &mut ws, &mut x, 1);
-            sum += x.iter().sum::<f64>();
-            sum2 += x.iter().map(|v| v * v).sum::<f64>();
+            let mean = x.iter().sum::<f64>() / n as f64;
+            within += x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
             let mut c: Vec<Complex<f64>> = x.iter().map(|&v| Complex::new(v, 0.0)).collect();
             fwd.process(&mut c);
             for (p, z) in power.iter_mut().zip(&c) {
@@ -193,9 +210,7 @@ mod tests {
         );
         let sxy: f64 = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
         let sxx: f64 = pts.iter().map(|p| (p.0 - mx).powi(2)).sum();
-        let total = (m * n) as f64;
-        let var = sum2 / total - (sum / total).powi(2);
-        (sxy / sxx, var)
+        (sxy / sxx, within / m as f64)
     }
 
     #[test]
@@ -204,11 +219,106 @@ mod tests {
             let (slope, _) = spectrum_slope(beta, 1024, 64);
             assert!((slope + beta).abs() < 0.05, "beta {beta}: slope {slope}");
         }
-        // White and pink noise have unit variance (for red noise most of it sits at the lowest
-        // frequencies, so one series' own mean eats part of it).
-        for beta in [0.0, 1.0] {
-            let (_, var) = spectrum_slope(beta, 1024, 64);
+        // Unit variance around each series' own mean, in expectation, for every beta: the
+        // normalisation covers the non-DC coefficients, and the series mean is exactly the DC term
+        // (an extra random offset the package leaves in). The lowest frequencies carry much of the
+        // variance with 2 degrees of freedom per series, hence many series (for red noise the
+        // estimate's standard deviation is still about 0.03).
+        for beta in [0.0, 1.0, 2.0] {
+            let (_, var) = spectrum_slope(beta, 1024, 512);
             assert!((var - 1.0).abs() < 0.1, "beta {beta}: variance {var}");
+        }
+    }
+
+    /// Golden values from the `colorednoise` package itself, fed the same fixed "normals"
+    /// (`scripts/colored_noise_reference.py`); numpy's pocketfft and rustfft agree to rounding.
+    #[test]
+    fn matches_the_colorednoise_package() {
+        let cases: [(usize, f64, f64, &[usize], &[f64]); 4] = [
+            (
+                8,
+                1.0,
+                0.0,
+                &[0, 1, 2, 3, 4, 5, 6, 7],
+                &[
+                    0.45697230004631895,
+                    0.835707438106753,
+                    -1.0212005035757066,
+                    -0.6014081648172195,
+                    -0.30570514076182276,
+                    -0.30745248050511526,
+                    0.48433153297520776,
+                    1.274972215208716,
+                ],
+            ),
+            (
+                7,
+                2.0,
+                0.2,
+                &[0, 1, 2, 3, 4, 5, 6],
+                &[
+                    0.5931961309358939,
+                    0.47069458927235314,
+                    -1.0737053501628189,
+                    -0.18706335850615302,
+                    -0.3604112787413263,
+                    0.14830090113861236,
+                    1.0379494651344652,
+                ],
+            ),
+            (
+                250,
+                1.0,
+                0.0,
+                &[0, 1, 2, 100, 124, 125, 249],
+                &[
+                    0.3548230316888044,
+                    0.42131360381838673,
+                    0.3811475620100205,
+                    -0.3109040511798653,
+                    -0.2028809889952002,
+                    -0.21220567611941207,
+                    0.3876525592969653,
+                ],
+            ),
+            (
+                251,
+                0.5,
+                0.05,
+                &[0, 1, 2, 100, 124, 125, 250],
+                &[
+                    0.024921243315550727,
+                    0.15084937484790376,
+                    0.034360825438014234,
+                    -0.01998966675147898,
+                    -0.0031657985062443165,
+                    -0.07684140291880603,
+                    0.12780411597944422,
+                ],
+            ),
+        ];
+        for (n, beta, fmin, idx, want) in cases {
+            let noise = PowerLaw::new(n, beta, fmin).unwrap();
+            let nf = n / 2 + 1;
+            let mut k = 0usize;
+            let normals = || {
+                let z = if k < nf {
+                    (1.3 * k as f64 + 0.2).sin()
+                } else {
+                    (0.7 * (k - nf) as f64 + 0.1).cos()
+                };
+                k += 1;
+                z
+            };
+            let mut x = vec![f64::NAN; n];
+            noise.draw_with(normals, &mut noise.workspace(), &mut x, 1);
+            for (&i, &w) in idx.iter().zip(want) {
+                assert!(
+                    (x[i] - w).abs() < 1e-13,
+                    "n {n} beta {beta} [{i}]: {} vs {w}",
+                    x[i]
+                );
+            }
         }
     }
 
