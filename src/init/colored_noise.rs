@@ -234,7 +234,9 @@ mod tests {
     /// (`scripts/colored_noise_reference.py`); numpy's pocketfft and rustfft agree to rounding.
     #[test]
     fn matches_the_colorednoise_package() {
-        let cases: [(usize, f64, f64, &[usize], &[f64]); 4] = [
+        /// Length, beta, fmin, indices, values.
+        type Case = (usize, f64, f64, &'static [usize], &'static [f64]);
+        let cases: [Case; 4] = [
             (
                 8,
                 1.0,
