@@ -196,7 +196,8 @@ def climb(sim, seed, kept, want, budget, label):
     sequence instead. Start from a uniform draw; each candidate redraws 1-4 of the 60 held actions
     uniformly in [-1, 1]^3 and is accepted when the ball gets at least as close to the catch box.
     Every sequence visited is still uniform actions held 5 steps; the search only selects. The
-    first contact-without-catch and the first catch met along the way are kept if still wanted."""
+    first contact-without-catch and the first catch met along the way are kept if still wanted
+    (at most one of each per climb)."""
     rng = np.random.Generator(np.random.PCG64(2_000_000 + seed))
     held = rng.uniform(-1.0, 1.0, (HORIZON // HOLD, ACT))
 
@@ -206,15 +207,17 @@ def climb(sim, seed, kept, want, budget, label):
 
     tr = run(held)
     best = closeness(tr)
+    taken = set()  # at most one trajectory of each outcome per climb, for variety
     for it in range(budget):
         cand = held.copy()
         for b in rng.integers(0, len(held), rng.integers(1, 5)):
             cand[b] = rng.uniform(-1.0, 1.0, ACT)
         tr = run(cand)
         kind = outcome(tr)
-        if kind != "free" and len(kept[kind]) < want[kind]:
+        if kind != "free" and kind not in taken and len(kept[kind]) < want[kind]:
             tr["seed"] = 2_000_000 + seed
             kept[kind].append(tr)
+            taken.add(kind)
             report(f"{label} (climb {seed}, candidate {it})", tr["seed"], tr)
         if kind == "caught":
             return

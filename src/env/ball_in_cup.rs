@@ -269,7 +269,7 @@ impl<const CAP: usize> Rows<CAP> {
     }
 
     /// Appends a one-sided row with Jacobian `[w, -w]` at distance `pos` (negative: violated).
-    /// `diag_r` is the row's regulariser `R`; `imp` its impedance.
+    /// `r` is the row's regulariser `R`, `imp` its impedance.
     #[inline(always)]
     fn push(&mut self, w: [f64; 3], pos: f64, imp: f64, r: f64, v: &[f64; 6]) {
         let i = self.n;
