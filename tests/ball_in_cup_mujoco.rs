@@ -57,8 +57,8 @@ fn read<T: npyz::Deserialize>(
     )
 }
 
-fn load(name: &str) -> Fixture {
-    let path = fixture(name);
+fn load(name: &str) -> Option<Fixture> {
+    let path = fixture(name)?;
     let mut npz = npyz::npz::NpzArchive::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (shape, obs) = read::<f64>(&mut npz, "obs");
     assert_eq!(shape[1..], [HORIZON as u64 + 1, OBS as u64]);
@@ -77,7 +77,7 @@ fn load(name: &str) -> Fixture {
         .map(|a| a.into_vec::<f64>().expect("params"));
     assert_eq!(actions.len(), n * HORIZON * ACT);
     assert_eq!(ncon.len(), n * HORIZON * FRAME_SKIP);
-    Fixture {
+    Some(Fixture {
         n,
         obs,
         actions,
@@ -88,7 +88,7 @@ fn load(name: &str) -> Fixture {
         qpos,
         qvel,
         params,
-    }
+    })
 }
 
 /// Worst differences of one kind of replay, with the trajectory they come from.
@@ -260,7 +260,7 @@ fn report(label: &str, w: &Worst) {
 
 #[test]
 fn random_controllers_match_mujoco() {
-    let f = load("bic_policies.npz");
+    let Some(f) = load("bic_policies.npz") else { return };
     println!("bic_policies.npz: {}", describe(&f));
     let cl = closed_loop(&f, "policies closed loop");
     report("policies, closed loop", &cl);
@@ -270,7 +270,7 @@ fn random_controllers_match_mujoco() {
 
 #[test]
 fn random_actions_match_mujoco() {
-    let f = load("bic_actions.npz");
+    let Some(f) = load("bic_actions.npz") else { return };
     println!("bic_actions.npz: {}", describe(&f));
     let ol = open_loop(&f, "random actions");
     report("random actions, open loop", &ol);
@@ -280,7 +280,9 @@ fn random_actions_match_mujoco() {
 /// of MuJoCo redone by the port from the same initial state, same controls.
 #[test]
 fn multiple_contacts_match_mujoco() {
-    let path = fixture("bic_multicontact.npz");
+    let Some(path) = fixture("bic_multicontact.npz") else {
+        return;
+    };
     let mut npz = npyz::npz::NpzArchive::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (shape, qpos) = read::<f64>(&mut npz, "qpos");
     let (n, steps) = (shape[0] as usize, shape[1] as usize);

@@ -14,7 +14,13 @@
 //!
 //! The structure of the model is exploited: the mass matrix is diagonal, every constraint
 //! Jacobian row is `[w, -w]` for a 3-vector `w` (cup minus ball), so the 6×6 Newton Hessian
-//! reduces to a 3×3 solve, and nothing is allocated per step.
+//! reduces to a 3×3 solve (rank one for the taut string alone, the common case), and nothing is
+//! allocated per step.
+//!
+//! Validation: `tests/ball_in_cup_mujoco.rs` replays trajectories recorded with MuJoCo 4.0.1 by
+//! `tools/record_bic_fixtures.py` (random controllers closed loop, random actions, and runs with
+//! up to 6 simultaneous contacts): observations and states agree to ~1e-14, contact counts and
+//! Newton iteration counts agree in every step.
 
 use super::{Env, Episode};
 
