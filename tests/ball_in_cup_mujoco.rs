@@ -22,10 +22,17 @@ const ACT: usize = 3;
 const PREFIX_TOL: f64 = 1e-6;
 const WHOLE_TOL: f64 = 1e-3;
 
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(name)
+/// `tests/fixtures/<name>`, or `$MBNS_BIC_FIXTURES/<name>` when set (to check larger sets
+/// recorded with `tools/record_bic_fixtures.py --out DIR`; a file missing there is skipped).
+fn fixture(name: &str) -> Option<PathBuf> {
+    match std::env::var_os("MBNS_BIC_FIXTURES") {
+        Some(dir) => Some(PathBuf::from(dir).join(name)).filter(|p| p.exists()),
+        None => Some(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("tests/fixtures")
+                .join(name),
+        ),
+    }
 }
 
 /// The arrays of one fixture file.
