@@ -2,6 +2,10 @@
 //! controllers (controller evaluation included), as `mbns rollout` runs them.
 //!
 //! `cargo run --release --example bench_bic [episodes]`
+//!
+//! Reports on-CPU time (from the kernel's per-thread accounting) as well as wall clock: on a
+//! shared machine the wall clock also counts time when other processes held the core. Also
+//! prints a checksum of every observation bit, to check that an optimisation changed nothing.
 
 use std::time::Instant;
 
@@ -64,7 +68,6 @@ fn main() {
         // Closed loop, controller included.
         let (t0, c0) = (Instant::now(), cpu_ns());
         let mut steps = 0usize;
-        let mut contact_steps = 0usize;
         for i in 0..episodes {
             let pr = &params[i * p..(i + 1) * p];
             let mut ep = env.episode();
@@ -95,27 +98,24 @@ fn main() {
         let (_, dt1) = since(t1, c1);
         // Controller only.
         let (t2, c2) = (Instant::now(), cpu_ns());
-        let mut s = 0.0;
         for i in 0..episodes {
             let pr = &params[i * p..(i + 1) * p];
             for t in 0..300 {
                 obs[0] = t as f64 * 1e-3;
-                ctrl.act(pr, &obs, &mut act);
-                s += act[0];
+                ctrl.act(pr, std::hint::black_box(&obs), &mut act);
+                std::hint::black_box(&act);
             }
         }
         let (_, dt2) = since(t2, c2);
-        contact_steps += (s == 1e300) as usize;
         println!(
             "round {round}: closed loop {:.0} env steps/s on-CPU ({:.0} ns/step; wall clock {:.0}/s, {steps} steps); \
-             physics only {:.0} steps/s ({:.0} ns); controller only {:.0} ns/act{}",
+             physics only {:.0} steps/s ({:.0} ns); controller only {:.0} ns/act",
             steps as f64 / ct,
             ct * 1e9 / steps as f64,
             steps as f64 / dt,
             psteps as f64 / dt1,
             dt1 * 1e9 / psteps as f64,
             dt2 * 1e9 / (episodes * 300) as f64,
-            if contact_steps > 0 { "!" } else { "" }
         );
     }
 }
