@@ -559,6 +559,7 @@ fn solve<const CAP: usize>(rows: &mut Rows<CAP>, qs: &[f64; 6], a0: &[f64; 6], w
     // Initial state at a.
     rows.active[..n].fill(false);
     let (mut fc, _) = rows.update_constraint();
+    // grad = M a - qfrc_smooth - qfrc_constraint, where qfrc_constraint = [fc, -fc].
     let grad_of = |ma: &[f64; 6], fc: &[f64; 3]| -> [f64; 6] {
         [
             ma[0] - qs[0] - fc[0],
