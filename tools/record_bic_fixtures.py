@@ -16,19 +16,20 @@ explicitly) and writes, overwriting:
 
     tests/fixtures/bic_policies.npz   closed-loop random controllers (params U[-5, 5]^213)
     tests/fixtures/bic_actions.npz    random-action sequences (U[-1, 1]^3, each held 5 steps)
-    tests/fixtures/bic_multicontact.npz  physics-level runs with 3-4 simultaneous contacts (see
-                                      `multicontact`)
+    tests/fixtures/bic_multicontact.npz  physics-level runs with up to 6 simultaneous contacts
+                                      (arrays described in `multicontact`)
 
 (`--only policies|actions|multicontact` records one of them; the climb for the random actions
-takes the longest, about half an hour.)
+takes the longest; the whole script ran in about ten minutes here.)
 
-Each file holds N trajectories covering three outcomes, in this order: no contact with the cup
+The first two files hold N trajectories each, covering three outcomes, in this order: no contact with the cup
 ("free"), contact without catch ("contact"), caught (early termination, with or without touching
 the cup first); `--per-outcome` sets how many of each (default 2 2 2).
 - Controllers: the first candidates of each outcome in seed order, params drawn with
-  `np.random.Generator(PCG64(seed))`, seed = 0, 1, 2, ... (about 1 in 300 touches the cup).
+  `np.random.Generator(PCG64(seed))`, seed = 0, 1, 2, ... (about 1 in 100 touches the cup).
 - Random actions: the contact-free ones are plain draws (PCG64(1_000_000 + seed)). Random
-  actions held 5 steps essentially never reach the cup (none in 20000 draws), so the others come
+  actions held 5 steps essentially never reach the cup (none in 20000 draws, counted with the
+  Rust port), so the others come
   from a hill climb over one held-action sequence per seed (PCG64(2_000_000 + seed), see
   `climb`): every sequence is still made of uniform actions held 5 steps; the climb only selects
   which ones to keep.
