@@ -22,17 +22,16 @@ explicitly) and writes, overwriting:
 (`--only policies|actions|multicontact` records one of them; the climb for the random actions
 takes the longest; the whole script ran in about ten minutes here.)
 
-The first two files hold N trajectories each, covering three outcomes, in this order: no contact with the cup
-("free"), contact without catch ("contact"), caught (early termination, with or without touching
-the cup first); `--per-outcome` sets how many of each (default 2 2 2).
+The first two files hold N trajectories each, covering three outcomes, in this order: no
+contact with the cup ("free"), contact without catch ("contact"), caught (early termination,
+with or without touching the cup first); `--per-outcome` sets how many of each (default 2 2 2).
 - Controllers: the first candidates of each outcome in seed order, params drawn with
   `np.random.Generator(PCG64(seed))`, seed = 0, 1, 2, ... (about 1 in 100 touches the cup).
 - Random actions: the contact-free ones are plain draws (PCG64(1_000_000 + seed)). Random
   actions held 5 steps essentially never reach the cup (none in 20000 draws, counted with the
-  Rust port), so the others come
-  from a hill climb over one held-action sequence per seed (PCG64(2_000_000 + seed), see
-  `climb`): every sequence is still made of uniform actions held 5 steps; the climb only selects
-  which ones to keep.
+  Rust port), so the others come from a hill climb over one held-action sequence per seed
+  (PCG64(2_000_000 + seed), see `climb`): every sequence is still made of uniform actions held
+  5 steps; the climb only selects which ones to keep.
 
 Arrays (NaN-padded after the last step reached, as `mbns rollout` writes):
 
