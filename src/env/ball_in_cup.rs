@@ -1297,6 +1297,41 @@ mod tests {
         assert!(ph.qpos().iter().chain(ph.qvel().iter()).all(|x| x.is_finite()));
     }
 
+    /// Random states in and around the cup (some deep inside a capsule): every step stays finite,
+    /// the solver stops before its iteration cap, and each contact has its 4 pyramid rows.
+    #[test]
+    fn random_states_near_the_cup() {
+        use rand::RngExt;
+        let mut rng = crate::rng::rng(11);
+        let mut max_con = 0;
+        for _ in 0..300 {
+            let rel = [
+                rng.random_range(-0.09..0.09),
+                rng.random_range(-0.09..0.09),
+                rng.random_range(-0.14..0.03),
+            ];
+            let mut ph = with_ball_at(rel);
+            let mut v = [0.0; 6];
+            for x in v.iter_mut() {
+                *x = rng.random_range(-1.0..1.0);
+            }
+            ph.set_state(ph.qpos(), v, [0.0; 6]);
+            let u = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ];
+            for _ in 0..50 {
+                ph.step(&u);
+                max_con = max_con.max(ph.ncon());
+                assert!(ph.qpos().iter().chain(&ph.qvel()).all(|x| x.is_finite()));
+                assert!(ph.solver_iterations() < MAX_ITERATIONS);
+                assert_eq!(ph.nefc(), 4 * ph.ncon() + usize::from(ph.nefc() % 4 == 1));
+            }
+        }
+        assert!(max_con >= 3, "some states touch several capsules ({max_con})");
+    }
+
     #[test]
     fn episode_ends_at_horizon_or_catch() {
         let env = BallInCup::new();
