@@ -22,10 +22,17 @@ const ACT: usize = 3;
 const PREFIX_TOL: f64 = 1e-6;
 const WHOLE_TOL: f64 = 1e-3;
 
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(name)
+/// `tests/fixtures/<name>`, or `$MBNS_BIC_FIXTURES/<name>` when set (to check larger sets
+/// recorded with `tools/record_bic_fixtures.py --out DIR`; a file missing there is skipped).
+fn fixture(name: &str) -> Option<PathBuf> {
+    match std::env::var_os("MBNS_BIC_FIXTURES") {
+        Some(dir) => Some(PathBuf::from(dir).join(name)).filter(|p| p.exists()),
+        None => Some(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("tests/fixtures")
+                .join(name),
+        ),
+    }
 }
 
 /// The arrays of one fixture file.
@@ -57,8 +64,8 @@ fn read<T: npyz::Deserialize>(
     )
 }
 
-fn load(name: &str) -> Fixture {
-    let path = fixture(name);
+fn load(name: &str) -> Option<Fixture> {
+    let path = fixture(name)?;
     let mut npz = npyz::npz::NpzArchive::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (shape, obs) = read::<f64>(&mut npz, "obs");
     assert_eq!(shape[1..], [HORIZON as u64 + 1, OBS as u64]);
@@ -77,7 +84,7 @@ fn load(name: &str) -> Fixture {
         .map(|a| a.into_vec::<f64>().expect("params"));
     assert_eq!(actions.len(), n * HORIZON * ACT);
     assert_eq!(ncon.len(), n * HORIZON * FRAME_SKIP);
-    Fixture {
+    Some(Fixture {
         n,
         obs,
         actions,
@@ -88,7 +95,7 @@ fn load(name: &str) -> Fixture {
         qpos,
         qvel,
         params,
-    }
+    })
 }
 
 /// Worst differences of one kind of replay, with the trajectory they come from.
@@ -260,7 +267,7 @@ fn report(label: &str, w: &Worst) {
 
 #[test]
 fn random_controllers_match_mujoco() {
-    let f = load("bic_policies.npz");
+    let Some(f) = load("bic_policies.npz") else { return };
     println!("bic_policies.npz: {}", describe(&f));
     let cl = closed_loop(&f, "policies closed loop");
     report("policies, closed loop", &cl);
@@ -270,7 +277,7 @@ fn random_controllers_match_mujoco() {
 
 #[test]
 fn random_actions_match_mujoco() {
-    let f = load("bic_actions.npz");
+    let Some(f) = load("bic_actions.npz") else { return };
     println!("bic_actions.npz: {}", describe(&f));
     let ol = open_loop(&f, "random actions");
     report("random actions, open loop", &ol);
@@ -280,7 +287,9 @@ fn random_actions_match_mujoco() {
 /// of MuJoCo redone by the port from the same initial state, same controls.
 #[test]
 fn multiple_contacts_match_mujoco() {
-    let path = fixture("bic_multicontact.npz");
+    let Some(path) = fixture("bic_multicontact.npz") else {
+        return;
+    };
     let mut npz = npyz::npz::NpzArchive::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (shape, qpos) = read::<f64>(&mut npz, "qpos");
     let (n, steps) = (shape[0] as usize, shape[1] as usize);

@@ -16,22 +16,22 @@ explicitly) and writes, overwriting:
 
     tests/fixtures/bic_policies.npz   closed-loop random controllers (params U[-5, 5]^213)
     tests/fixtures/bic_actions.npz    random-action sequences (U[-1, 1]^3, each held 5 steps)
-    tests/fixtures/bic_multicontact.npz  physics-level runs with 3-4 simultaneous contacts (see
-                                      `multicontact`)
+    tests/fixtures/bic_multicontact.npz  physics-level runs with up to 6 simultaneous contacts
+                                      (arrays described in `multicontact`)
 
 (`--only policies|actions|multicontact` records one of them; the climb for the random actions
-takes the longest, about half an hour.)
+takes the longest; the whole script ran in about ten minutes here.)
 
-Each file holds N trajectories covering three outcomes, in this order: no contact with the cup
-("free"), contact without catch ("contact"), caught (early termination, with or without touching
-the cup first); `--per-outcome` sets how many of each (default 2 2 2).
+The first two files hold N trajectories each, covering three outcomes, in this order: no
+contact with the cup ("free"), contact without catch ("contact"), caught (early termination,
+with or without touching the cup first); `--per-outcome` sets how many of each (default 2 2 2).
 - Controllers: the first candidates of each outcome in seed order, params drawn with
-  `np.random.Generator(PCG64(seed))`, seed = 0, 1, 2, ... (about 1 in 300 touches the cup).
+  `np.random.Generator(PCG64(seed))`, seed = 0, 1, 2, ... (about 1 in 100 touches the cup).
 - Random actions: the contact-free ones are plain draws (PCG64(1_000_000 + seed)). Random
-  actions held 5 steps essentially never reach the cup (none in 20000 draws), so the others come
-  from a hill climb over one held-action sequence per seed (PCG64(2_000_000 + seed), see
-  `climb`): every sequence is still made of uniform actions held 5 steps; the climb only selects
-  which ones to keep.
+  actions held 5 steps essentially never reach the cup (none in 20000 draws, counted with the
+  Rust port), so the others come from a hill climb over one held-action sequence per seed
+  (PCG64(2_000_000 + seed), see `climb`): every sequence is still made of uniform actions held
+  5 steps; the climb only selects which ones to keep.
 
 Arrays (NaN-padded after the last step reached, as `mbns rollout` writes):
 
@@ -196,7 +196,8 @@ def climb(sim, seed, kept, want, budget, label):
     sequence instead. Start from a uniform draw; each candidate redraws 1-4 of the 60 held actions
     uniformly in [-1, 1]^3 and is accepted when the ball gets at least as close to the catch box.
     Every sequence visited is still uniform actions held 5 steps; the search only selects. The
-    first contact-without-catch and the first catch met along the way are kept if still wanted."""
+    first contact-without-catch and the first catch met along the way are kept if still wanted
+    (at most one of each per climb)."""
     rng = np.random.Generator(np.random.PCG64(2_000_000 + seed))
     held = rng.uniform(-1.0, 1.0, (HORIZON // HOLD, ACT))
 
@@ -206,15 +207,17 @@ def climb(sim, seed, kept, want, budget, label):
 
     tr = run(held)
     best = closeness(tr)
+    taken = set()  # at most one trajectory of each outcome per climb, for variety
     for it in range(budget):
         cand = held.copy()
         for b in rng.integers(0, len(held), rng.integers(1, 5)):
             cand[b] = rng.uniform(-1.0, 1.0, ACT)
         tr = run(cand)
         kind = outcome(tr)
-        if kind != "free" and len(kept[kind]) < want[kind]:
+        if kind != "free" and kind not in taken and len(kept[kind]) < want[kind]:
             tr["seed"] = 2_000_000 + seed
             kept[kind].append(tr)
+            taken.add(kind)
             report(f"{label} (climb {seed}, candidate {it})", tr["seed"], tr)
         if kind == "caught":
             return

@@ -14,7 +14,13 @@
 //!
 //! The structure of the model is exploited: the mass matrix is diagonal, every constraint
 //! Jacobian row is `[w, -w]` for a 3-vector `w` (cup minus ball), so the 6×6 Newton Hessian
-//! reduces to a 3×3 solve, and nothing is allocated per step.
+//! reduces to a 3×3 solve (rank one for the taut string alone, the common case), and nothing is
+//! allocated per step.
+//!
+//! Validation: `tests/ball_in_cup_mujoco.rs` replays trajectories recorded with MuJoCo 4.0.1 by
+//! `tools/record_bic_fixtures.py` (random controllers closed loop, random actions, and runs with
+//! up to 6 simultaneous contacts): observations and states agree to ~1e-14, contact counts and
+//! Newton iteration counts agree in every step.
 
 use super::{Env, Episode};
 
@@ -269,7 +275,7 @@ impl<const CAP: usize> Rows<CAP> {
     }
 
     /// Appends a one-sided row with Jacobian `[w, -w]` at distance `pos` (negative: violated).
-    /// `diag_r` is the row's regulariser `R`; `imp` its impedance.
+    /// `r` is the row's regulariser `R`, `imp` its impedance.
     #[inline(always)]
     fn push(&mut self, w: [f64; 3], pos: f64, imp: f64, r: f64, v: &[f64; 6]) {
         let i = self.n;
@@ -553,6 +559,7 @@ fn solve<const CAP: usize>(rows: &mut Rows<CAP>, qs: &[f64; 6], a0: &[f64; 6], w
     // Initial state at a.
     rows.active[..n].fill(false);
     let (mut fc, _) = rows.update_constraint();
+    // grad = M a - qfrc_smooth - qfrc_constraint, where qfrc_constraint = [fc, -fc].
     let grad_of = |ma: &[f64; 6], fc: &[f64; 3]| -> [f64; 6] {
         [
             ma[0] - qs[0] - fc[0],
@@ -1288,6 +1295,41 @@ mod tests {
         }
         assert!(contact_steps > 10);
         assert!(ph.qpos().iter().chain(ph.qvel().iter()).all(|x| x.is_finite()));
+    }
+
+    /// Random states in and around the cup (some deep inside a capsule): every step stays finite,
+    /// the solver stops before its iteration cap, and each contact has its 4 pyramid rows.
+    #[test]
+    fn random_states_near_the_cup() {
+        use rand::RngExt;
+        let mut rng = crate::rng::rng(11);
+        let mut max_con = 0;
+        for _ in 0..300 {
+            let rel = [
+                rng.random_range(-0.09..0.09),
+                rng.random_range(-0.09..0.09),
+                rng.random_range(-0.14..0.03),
+            ];
+            let mut ph = with_ball_at(rel);
+            let mut v = [0.0; 6];
+            for x in v.iter_mut() {
+                *x = rng.random_range(-1.0..1.0);
+            }
+            ph.set_state(ph.qpos(), v, [0.0; 6]);
+            let u = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ];
+            for _ in 0..50 {
+                ph.step(&u);
+                max_con = max_con.max(ph.ncon());
+                assert!(ph.qpos().iter().chain(&ph.qvel()).all(|x| x.is_finite()));
+                assert!(ph.solver_iterations() < MAX_ITERATIONS);
+                assert_eq!(ph.nefc(), 4 * ph.ncon() + usize::from(ph.nefc() % 4 == 1));
+            }
+        }
+        assert!(max_con >= 3, "some states touch several capsules ({max_con})");
     }
 
     #[test]
