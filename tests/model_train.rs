@@ -453,3 +453,80 @@ fn rollout_matches_stepping_by_hand() {
         .collect();
     assert!(fixed.contains(&fin_t));
 }
+
+#[test]
+fn step_cap_early_stopping_and_last_weights() {
+    let data = random_action_data(40, 50, 8);
+    // 1800 training rows, 15 batches of 128 per epoch: a cap of 20 steps ends inside epoch 2.
+    let cfg = TrainConfig {
+        max_steps: 20,
+        max_epochs: None,
+        restore_best: false,
+        ..small_config()
+    }
+    .check()
+    .unwrap();
+    let mut epochs = vec![];
+    let m = mbns::model::train(&data, "s", &cfg, 1, None, &mut |e| epochs.push(*e)).unwrap();
+    assert_eq!((m.summary.steps, m.summary.epochs), (20, 2));
+    assert_eq!(epochs.iter().map(|e| e.steps).collect::<Vec<_>>(), vec![15, 20]);
+    assert_eq!(m.summary.best_epoch, 2);
+    assert!((m.summary.holdout_loss - epochs[1].holdout_loss).abs() < 1e-12);
+
+    // Patience: with an impossible improvement threshold training stops after `patience` epochs.
+    let cfg = TrainConfig {
+        min_rel_improvement: 1e9,
+        patience: 3,
+        max_epochs: None,
+        ..small_config()
+    }
+    .check()
+    .unwrap();
+    let m = mbns::model::train(&data, "s", &cfg, 1, None, &mut |_| {}).unwrap();
+    assert_eq!((m.summary.epochs, m.summary.best_epoch), (3, 0));
+}
+
+#[test]
+fn config_and_mode_parsing() {
+    let c: TrainConfig = toml::from_str("hidden = [32]\nweight_decay = [0.0, 1e-4]\nmax_epochs = 7").unwrap();
+    let back: TrainConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+    assert_eq!(back, c);
+    c.check().unwrap();
+    assert!(
+        TrainConfig {
+            members: 0,
+            ..c.clone()
+        }
+        .check()
+        .unwrap_err()
+        .to_string()
+        .contains("members")
+    );
+    assert!(
+        TrainConfig {
+            holdout_fraction: 1.0,
+            ..c.clone()
+        }
+        .check()
+        .is_err()
+    );
+    assert!(
+        TrainConfig {
+            log_std_min: 2.0,
+            ..c
+        }
+        .check()
+        .is_err()
+    );
+    assert_eq!("tsinf".parse::<Propagation>().unwrap(), Propagation::Tsinf);
+    assert_eq!("mean".parse::<Propagation>().unwrap(), Propagation::default());
+    assert!(
+        "ts2"
+            .parse::<Propagation>()
+            .unwrap_err()
+            .to_string()
+            .contains("ts2")
+    );
+    let m: Propagation = serde_json::from_str("\"sample\"").unwrap();
+    assert_eq!(m, Propagation::Sample);
+}
