@@ -340,7 +340,10 @@ pub fn backward_member(
         );
         zeroupper();
         // db = column sums of g, in row order.
-        simd::colsum(&g[..n * l.fan_out], gb);
+        // The output layer's db here; a hidden layer's was summed when its mask was applied.
+        if i == last {
+            simd::colsum(&g[..n * l.fan_out], gb);
+        }
         let wt = view(&p[l.w..l.b], l.fan_in, l.fan_out).transpose();
         if i > 0 {
             // da = g Wᵀ, then through the ReLU: dz = da where a > 0.
@@ -353,7 +356,9 @@ pub fn backward_member(
                 Par::Seq,
             );
             zeroupper();
-            simd::relu_mask(&mut nxt[..n * l.fan_in], &a[..n * l.fan_in]);
+            let lb = &layout[i - 1];
+            let db_below = &mut grad[lb.b..lb.end()];
+            simd::relu_mask_colsum(&mut nxt[..n * l.fan_in], &a[..n * l.fan_in], db_below);
         } else if let Some(gx) = g_x.as_deref_mut() {
             matmul(
                 view_mut(gx, n, l.fan_in),

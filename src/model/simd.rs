@@ -129,10 +129,18 @@ simd_fn! {
 }
 
 simd_fn! {
-    /// `d = 0` wherever `a <= 0` (the ReLU derivative, from the post-activation values).
-    pub fn relu_mask(d: &mut [f32], a: &[f32]) {
-        for (d, &a) in d.iter_mut().zip(a) {
-            *d = if a > 0.0 { *d } else { 0.0 };
+    /// `d = 0` wherever `a <= 0` (the ReLU derivative, from post-activation values) on
+    /// `d (rows × out.len())`, and `out` = the column sums of the masked `d`
+    /// (in row order): one pass instead of two.
+    pub fn relu_mask_colsum(d: &mut [f32], a: &[f32], out: &mut [f32]) {
+        out.fill(0.0);
+        let w = out.len();
+        for (dr, ar) in d.chunks_exact_mut(w).zip(a.chunks_exact(w)) {
+            for ((d, &a), s) in dr.iter_mut().zip(ar).zip(out.iter_mut()) {
+                let v = if a > 0.0 { *d } else { 0.0 };
+                *d = v;
+                *s += v;
+            }
         }
     }
 }
