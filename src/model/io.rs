@@ -104,16 +104,22 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<EnsembleModel, String> {
     let (json, weights) = rest.split_at(hlen as usize);
     let h: Header = serde_json::from_slice(json).map_err(|e| format!("bad header: {e}"))?;
     let a = &h.arch;
-    if h.obs_dim == 0 || h.act_dim == 0 || a.in_dim != h.obs_dim + h.act_dim || a.out_dim != 2 * h.obs_dim {
+    if h.obs_dim == 0
+        || h.act_dim == 0
+        || h.obs_dim.checked_add(h.act_dim) != Some(a.in_dim)
+        || h.obs_dim.checked_mul(2) != Some(a.out_dim)
+    {
         return Err("header dimensions are inconsistent (in_dim = obs + act, out_dim = 2 obs)".into());
     }
     if a.members == 0 || a.hidden.is_empty() || a.hidden.contains(&0) {
         return Err("header architecture needs members > 0 and non-empty hidden layers".into());
     }
     h.normalizer.validate(h.obs_dim, h.act_dim)?;
-    let n_params = a
-        .members
-        .checked_mul(a.layer_dims().iter().map(|(i, o)| i * o + o).sum())
+    let per_member = a.layer_dims().iter().try_fold(0usize, |acc, &(i, o)| {
+        acc.checked_add(i.checked_mul(o)?.checked_add(o)?)
+    });
+    let n_params = per_member
+        .and_then(|p| p.checked_mul(a.members))
         .ok_or("architecture too large")?;
     if h.n_params != n_params {
         return Err(format!(
@@ -121,11 +127,11 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<EnsembleModel, String> {
             h.n_params
         ));
     }
-    if weights.len() as u64 != 4 * n_params as u64 {
+    if weights.len() as u128 != 4 * n_params as u128 {
         return Err(format!(
             "truncated or padded: {} weight bytes, expected {}",
             weights.len(),
-            4 * n_params
+            4 * n_params as u128
         ));
     }
     if format!("{:016x}", fnv1a64(weights)) != h.weights_fnv1a64 {

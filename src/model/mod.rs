@@ -1,10 +1,32 @@
 //! The learned dynamics model: a probabilistic ensemble of MLPs predicting the distribution of the
 //! state difference `s' - s`, hand-written on faer in f32.
 //!
-//! Data enters as [`Transitions`](crate::data::Transitions) (f64) in [`train::train`], which fits
-//! the [`normalizer::Normalizer`] and the [`network::Ensemble`] and returns an [`EnsembleModel`].
-//! States leave through [`propagate`] (batched one-step prediction, closed-loop rollouts of
-//! controllers) in f64. [`io`] saves and loads the model file.
+//! Data enters as [`Transitions`](crate::data::Transitions) (f64) in [`train()`], which fits
+//! the [`Normalizer`] and the [`Ensemble`] and returns an [`EnsembleModel`]. States leave through
+//! [`propagate`] in f64: [`Propagator`] (batched one-step prediction in any [`Propagation`] mode,
+//! disagreement) and [`rollout()`] (closed-loop rollouts of controllers, the hot loop of Novelty
+//! Search on the model). [`EnsembleModel::save`] / [`EnsembleModel::load`] handle the model file
+//! ([`io`]). [`mod@bench`] has the benchmark entry points.
+//!
+//! ```no_run
+//! # fn demo(data: &mbns::data::Transitions) -> mbns::Result<()> {
+//! use mbns::model::{EnsembleModel, Propagation, TrainConfig, rollout, train};
+//! let cfg = TrainConfig::default().check()?;
+//! let model = train(data, "redundant_arm", &cfg, 0, None, &mut |e| {
+//!     eprintln!("epoch {} holdout {:.4}", e.epoch, e.holdout_loss)
+//! })?;
+//! model.save("model.mbns")?;
+//! let model = EnsembleModel::load("model.mbns")?;
+//! let ctrl = mbns::policy::Controller::new(model.obs_dim, model.act_dim);
+//! # let (params, init) = (vec![0.0; ctrl.n_params()], vec![0.0; model.obs_dim]);
+//! let mut fin = vec![0.0; init.len()];
+//! rollout(&model, &ctrl, &params, &init, 250, Propagation::Mean, 1, &mut fin, None);
+//! # Ok(()) }
+//! ```
+//!
+//! Parallelism is over members in training and over chunks of particles in propagation, with
+//! single-threaded matmuls inside (measured faster on 2 cores than parallel matmuls); results
+//! are bit-identical for any number of threads.
 
 pub mod bench;
 pub mod io;
