@@ -530,3 +530,37 @@ fn config_and_mode_parsing() {
     let m: Propagation = serde_json::from_str("\"sample\"").unwrap();
     assert_eq!(m, Propagation::Sample);
 }
+
+#[test]
+fn a_particle_rollout_depends_only_on_its_index_and_seed() {
+    let data = random_action_data(6, 50, 11);
+    let model = train_small(&data, 12);
+    let ctrl = Controller::new(O, A);
+    let (n, h) = (150, 10);
+    let mut r = rng(3);
+    let params: Vec<f64> = (0..n * ctrl.n_params())
+        .map(|_| r.random_range(-5.0..5.0))
+        .collect();
+    let init: Vec<f64> = (0..n * O).map(|_| r.random_range(-1.0..1.0)).collect();
+    for mode in [Propagation::Sample, Propagation::Ts1, Propagation::Tsinf] {
+        let mut full = vec![0.0; n * O];
+        rollout(&model, &ctrl, &params, &init, h, mode, 21, &mut full, None);
+        let k = 130; // crosses a chunk boundary
+        let mut part = vec![0.0; k * O];
+        rollout(
+            &model,
+            &ctrl,
+            &params[..k * ctrl.n_params()],
+            &init[..k * O],
+            h,
+            mode,
+            21,
+            &mut part,
+            None,
+        );
+        assert!(part == full[..k * O], "{mode:?}");
+        let mut other = vec![0.0; n * O];
+        rollout(&model, &ctrl, &params, &init, h, mode, 22, &mut other, None);
+        assert!(other != full, "{mode:?}: the seed matters");
+    }
+}

@@ -327,8 +327,10 @@ impl<'m> Propagator<'m> {
 /// real environments do. Writes the final states into `final_obs (N × obs)` and, if given, every
 /// state into `traj (N × (horizon + 1) × obs)`.
 ///
-/// Chunk `c` of [`CHUNK`] rows draws its randomness from `task_rng(seed, c)`; each chunk runs
-/// its whole rollout on one task (controller and model), so nothing synchronises per step.
+/// Particle `i` draws its randomness (its `tsinf` member, `ts1` members, `sample` noise) from
+/// `task_rng(seed, i)` alone, so its rollout does not depend on the other rows. Each chunk of
+/// [`CHUNK`] rows runs its whole rollout on one task (controller and model), so nothing
+/// synchronises per step.
 ///
 /// # Panics
 /// If the slices' lengths disagree with `N`, the controller and the model.
@@ -366,13 +368,16 @@ pub fn rollout(
         .enumerate()
         .for_each(|(c, (((tr, fin), s0), pr))| {
             let rows = s0.len() / o;
-            let mut rng = task_rng(seed, c as u64);
+            let mut rngs: Vec<Rng> = (0..rows)
+                .map(|r| task_rng(seed, (c * CHUNK + r) as u64))
+                .collect();
             let mut w = ChunkWork::new(model, rows);
             let mut s = s0.to_vec();
             let mut nx = vec![0.0; rows * o];
             let mut act = vec![0.0; rows * a];
-            let mut picks: Vec<u32> = (0..rows).map(|_| rng.random_range(0..members)).collect();
-            let mut noise = vec![0.0; if mode == Propagation::Sample { rows * o } else { 0 }];
+            let mut picks: Vec<u32> = rngs.iter_mut().map(|g| g.random_range(0..members)).collect();
+            let sample = mode == Propagation::Sample;
+            let mut noise = vec![0.0; if sample { rows * o } else { 0 }];
             if let Some(t) = tr.as_deref_mut() {
                 for r in 0..rows {
                     t[r * tl..r * tl + o].copy_from_slice(&s[r * o..(r + 1) * o]);
@@ -384,12 +389,14 @@ pub fn rollout(
                     *x = x.clamp(-1.0, 1.0);
                 }
                 if matches!(mode, Propagation::Ts1 | Propagation::Sample) {
-                    for p in &mut picks {
-                        *p = rng.random_range(0..members);
+                    for (r, g) in rngs.iter_mut().enumerate() {
+                        picks[r] = g.random_range(0..members);
+                        if sample {
+                            for z in &mut noise[r * o..(r + 1) * o] {
+                                *z = StandardNormal.sample(g);
+                            }
+                        }
                     }
-                }
-                for z in &mut noise {
-                    *z = StandardNormal.sample(&mut rng);
                 }
                 w.predict(model, mode, &s, &act, &mut nx, &picks, &noise);
                 std::mem::swap(&mut s, &mut nx);
