@@ -530,7 +530,8 @@ pub fn train(
                 msg: format!("train loss {train_loss}, holdout loss {h}"),
             });
         }
-        if best - h > cfg.min_rel_improvement * best.abs() {
+        // A non-finite starting loss (a degenerate warm start) is beaten by any finite one.
+        if !best.is_finite() || best - h > cfg.min_rel_improvement * best.abs() {
             best = h;
             member_best = hold;
             best_epoch = epoch;
