@@ -519,6 +519,15 @@ fn config_and_mode_parsing() {
         .is_err()
     );
     assert_eq!("tsinf".parse::<Propagation>().unwrap(), Propagation::Tsinf);
+    for m in [
+        Propagation::Mean,
+        Propagation::Ts1,
+        Propagation::Tsinf,
+        Propagation::Sample,
+    ] {
+        assert_eq!(m.to_string().parse::<Propagation>().unwrap(), m);
+        assert_eq!(serde_json::to_string(&m).unwrap(), format!("\"{m}\""));
+    }
     assert_eq!("mean".parse::<Propagation>().unwrap(), Propagation::default());
     assert!(
         "ts2"

@@ -45,6 +45,24 @@ pub enum Propagation {
     Sample,
 }
 
+impl Propagation {
+    /// The name used in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mean => "mean",
+            Self::Ts1 => "ts1",
+            Self::Tsinf => "tsinf",
+            Self::Sample => "sample",
+        }
+    }
+}
+
+impl std::fmt::Display for Propagation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 impl std::str::FromStr for Propagation {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
