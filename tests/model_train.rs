@@ -188,6 +188,9 @@ fn save_load_round_trip_and_corruption() {
     assert_eq!(a, b);
 
     let bytes = std::fs::read(&path).unwrap();
+    if let Ok(dst) = std::env::var("MBNS_KEEP_MODEL") {
+        std::fs::copy(&path, dst).unwrap();
+    }
     let bad = dir.path().join("bad.mbns");
     let expect_err = |content: &[u8], needle: &str| {
         std::fs::write(&bad, content).unwrap();

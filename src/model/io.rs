@@ -81,9 +81,15 @@ pub fn to_bytes(model: &EnsembleModel) -> Vec<u8> {
     out
 }
 
-/// Parses and validates a model file's bytes; the message says what is wrong (the caller adds
-/// the path).
-pub fn from_bytes(bytes: &[u8]) -> std::result::Result<EnsembleModel, String> {
+/// The JSON header of a model file (magic, version and lengths checked, weights not), for
+/// `mbns model info`-style listings.
+pub fn header_json(bytes: &[u8]) -> std::result::Result<&str, String> {
+    let (json, _) = split(bytes)?;
+    std::str::from_utf8(json).map_err(|e| format!("bad header: {e}"))
+}
+
+/// Splits a model file into header and weight bytes after checking magic, version and lengths.
+fn split(bytes: &[u8]) -> std::result::Result<(&[u8], &[u8]), String> {
     if bytes.len() < 20 || &bytes[..8] != MAGIC {
         return Err("not an mbns model file (bad magic)".into());
     }
@@ -101,7 +107,13 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<EnsembleModel, String> {
             rest.len()
         ));
     }
-    let (json, weights) = rest.split_at(hlen as usize);
+    Ok(rest.split_at(hlen as usize))
+}
+
+/// Parses and validates a model file's bytes; the message says what is wrong (the caller adds
+/// the path).
+pub fn from_bytes(bytes: &[u8]) -> std::result::Result<EnsembleModel, String> {
+    let (json, weights) = split(bytes)?;
     let h: Header = serde_json::from_slice(json).map_err(|e| format!("bad header: {e}"))?;
     let a = &h.arch;
     if h.obs_dim == 0
