@@ -2,10 +2,12 @@
 //!
 //! Every offspring is a mutated copy of a parent drawn uniformly from the population (no
 //! crossover, as in the study). Offspring `i` of generation `g` draws from its own generator,
-//! `task_rng(derive_seed(seed, g), i)`, so a batch is the same whatever the number of threads.
+//! `task_rng(derive_seed(seed, g), i)`, so a batch is the same whatever the number of threads
+//! (offspring are made in parallel).
 
 use rand::RngExt;
 use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::rng::{Rng, derive_seed, task_rng};
@@ -125,13 +127,17 @@ impl Emitter {
         let gen_seed = derive_seed(seed, generation);
         let mut out = vec![0.0; n * n_params];
         let mut from = vec![0; n];
-        for (i, (child, p)) in out.chunks_exact_mut(n_params).zip(from.iter_mut()).enumerate() {
-            let mut rng = task_rng(gen_seed, i as u64);
-            *p = rng.random_range(0..mu);
-            child.copy_from_slice(&parents[*p * n_params..(*p + 1) * n_params]);
-            self.mutation
-                .mutate(child, self.bounds[0], self.bounds[1], &mut rng);
-        }
+        out.par_chunks_exact_mut(n_params)
+            .zip(from.par_iter_mut())
+            .enumerate()
+            .with_min_len(16)
+            .for_each(|(i, (child, p))| {
+                let mut rng = task_rng(gen_seed, i as u64);
+                *p = rng.random_range(0..mu);
+                child.copy_from_slice(&parents[*p * n_params..(*p + 1) * n_params]);
+                self.mutation
+                    .mutate(child, self.bounds[0], self.bounds[1], &mut rng);
+            });
         (out, from)
     }
 }

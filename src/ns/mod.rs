@@ -34,3 +34,6 @@ pub use search::{
     CheckedNsConfig, CoverageGrid, GenerationRecord, GenerationView, NsConfig, NsResult, Observer,
     Population, bench_ns_real, coverage, run, run_observed,
 };
+
+#[cfg(test)]
+mod tests;

@@ -19,6 +19,15 @@ pub fn empty_like(like: &Trajectories) -> Trajectories {
     }
 }
 
+/// Reserves room for `n` more rows in `t`.
+pub fn reserve(t: &mut Trajectories, n: usize) {
+    t.states.reserve(n * (t.horizon + 1) * t.obs_dim);
+    t.actions.reserve(n * t.horizon * t.act_dim);
+    t.lengths.reserve(n);
+    t.params.reserve(n * t.n_params);
+    t.bd.reserve(n * t.bd_dim);
+}
+
 /// Appends rows `rows` of `src` to `dst`, in that order.
 ///
 /// # Panics
@@ -30,6 +39,7 @@ pub fn append_rows(dst: &mut Trajectories, src: &Trajectories, rows: &[usize]) {
         (src.horizon, src.obs_dim, src.act_dim, src.n_params, src.bd_dim),
         "trajectory shapes differ"
     );
+    reserve(dst, rows.len());
     for &i in rows {
         dst.states.extend_from_slice(src.states_of(i));
         dst.actions.extend_from_slice(src.actions_of(i));
@@ -43,6 +53,7 @@ pub fn append_rows(dst: &mut Trajectories, src: &Trajectories, rows: &[usize]) {
 /// The rows picked from two batches: `(0, i)` is row `i` of `a`, `(1, i)` row `i` of `b`.
 pub fn gather2(a: &Trajectories, b: &Trajectories, picks: &[(u8, usize)]) -> Trajectories {
     let mut out = empty_like(a);
+    reserve(&mut out, picks.len());
     for &(which, i) in picks {
         append_rows(&mut out, if which == 0 { a } else { b }, &[i]);
     }
