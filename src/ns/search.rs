@@ -52,6 +52,11 @@ pub struct NsConfig {
     pub coverage_cells: Option<usize>,
     /// How per-member descriptors (model evaluators) are combined into a novelty.
     pub novelty_aggregation: Aggregation,
+    /// The study's code (diversity_algorithms' `updateNovelty`) gives every individual novelty 0
+    /// while the archive holds fewer than `k` members (generations 0–2 with the defaults, during
+    /// which selection then keeps the parents). `true` reproduces that; `false` (default) scores
+    /// with `k = min(k, available)` from the start.
+    pub warmup: bool,
 }
 
 impl Default for NsConfig {
@@ -66,6 +71,7 @@ impl Default for NsConfig {
             bounds: PARAM_BOUNDS,
             coverage_cells: None,
             novelty_aggregation: Aggregation::MeanPrediction,
+            warmup: false,
         }
     }
 }
@@ -562,7 +568,11 @@ pub fn run_observed(
     check_evaluation(&ev, mu, p, d, agg, &who)?;
     let members = ev.members.map(|m| (m.members, m.data));
     let tn = Instant::now();
-    let nov = score(&[], &ev.trajectories.bd, members.as_ref(), d, k, agg);
+    let nov = if cfg.warmup {
+        vec![0.0; mu]
+    } else {
+        score(&[], &ev.trajectories.bd, members.as_ref(), d, k, agg)
+    };
     let mut novelty_seconds = tn.elapsed().as_secs_f64();
     let mut archive = Archive::new(cfg.archive, &ev.trajectories);
     let mut pop = Population {
@@ -609,7 +619,11 @@ pub fn run_observed(
                 (Some(a), Some(b)) => Some(gather_members(a, b, mu, lambda, d, &picks_all)),
                 _ => None,
             };
-            let nov = score(archive.bd(), &bd, all_members.as_ref(), d, k, agg);
+            let nov = if cfg.warmup && archive.len() < k {
+                vec![0.0; mu + lambda]
+            } else {
+                score(archive.bd(), &bd, all_members.as_ref(), d, k, agg)
+            };
             novelty_seconds = tn.elapsed().as_secs_f64();
             // Offer the offspring to the archive.
             let mut ar = task_rng(derive_seed(seed, STREAM_ARCHIVE), generation as u64);

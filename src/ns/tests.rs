@@ -477,3 +477,48 @@ fn bench_full_ns_on_the_arm() {
         last.coverage_evaluated
     );
 }
+
+#[test]
+fn warmup_reproduces_the_study_quirk() {
+    let env = PointMass;
+    let cfg = NsConfig {
+        warmup: true,
+        ..small()
+    };
+    let r = quiet(&env, &cfg, 5);
+    // Archive 6, 12 after generations 0 and 1 (< k = 15): novelty 0, the parents are kept.
+    for g in 0..3 {
+        assert_eq!(r.records[g].max_novelty, 0.0, "generation {g}");
+    }
+    assert!(r.records[3].max_novelty > 0.0);
+}
+
+/// Coverage of the full study run over seeds, with and without the warm-up quirk; run with
+/// `cargo test --release study_coverage -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn study_coverage_on_the_arm() {
+    let env = crate::env::make("redundant_arm").unwrap();
+    for warmup in [false, true] {
+        for seed in 0..3 {
+            let cfg = NsConfig {
+                warmup,
+                ..NsConfig::default()
+            };
+            let r = quiet(env.as_ref(), &cfg, seed);
+            let last = r.records.last().unwrap();
+            let n = r.evaluated_bd.len() / 2;
+            let rnd = coverage(&random_policy_bds(env.as_ref(), n, seed), env.bd_bounds(), 50);
+            let rnd_a = coverage(
+                &random_policy_bds(env.as_ref(), r.archive.len(), seed + 7),
+                env.bd_bounds(),
+                50,
+            );
+            eprintln!(
+                "warmup {warmup} seed {seed}: all {n} cover {:.3} (random {rnd:.3}); archive {} covers {:.3} \
+                 (random {rnd_a:.3})",
+                last.coverage_evaluated, last.archive_size, last.coverage
+            );
+        }
+    }
+}
