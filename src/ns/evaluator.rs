@@ -36,7 +36,7 @@ pub trait Evaluator {
     fn name(&self) -> &str;
 }
 
-/// Evaluation on the real environment: closed-loop rollouts in parallel ([`rollout`]),
+/// Evaluation on the real environment: closed-loop rollouts in parallel ([`rollout()`]),
 /// bit-identical for any number of threads. Counts real environment steps.
 pub struct EnvEvaluator<'a> {
     env: &'a dyn Env,
