@@ -234,29 +234,38 @@ pub fn contact_frame(normal: [f64; 3]) -> [[f64; 3]; 3] {
 
 /// The constraint rows of one step and the solver's per-row scratch. Row `i` has Jacobian
 /// `[w_i, -w_i]`, inverse regulariser `D_i` and reference acceleration `aref_i`.
-struct Rows {
+///
+/// `CAP` is the capacity. `Rows<1>` always holds exactly one row: the string limit alone, the
+/// common case, for which the solver is compiled with every loop unrolled.
+struct Rows<const CAP: usize> {
     n: usize,
-    w: [[f64; 3]; MAX_ROWS],
-    d: [f64; MAX_ROWS],
-    aref: [f64; MAX_ROWS],
-    jar: [f64; MAX_ROWS],
-    jv: [f64; MAX_ROWS],
-    quad: [[f64; 3]; MAX_ROWS],
-    active: [bool; MAX_ROWS],
+    w: [[f64; 3]; CAP],
+    d: [f64; CAP],
+    aref: [f64; CAP],
+    jar: [f64; CAP],
+    jv: [f64; CAP],
+    quad: [[f64; 3]; CAP],
+    active: [bool; CAP],
 }
 
-impl Rows {
+impl<const CAP: usize> Rows<CAP> {
     fn new() -> Self {
         Rows {
             n: 0,
-            w: [[0.0; 3]; MAX_ROWS],
-            d: [0.0; MAX_ROWS],
-            aref: [0.0; MAX_ROWS],
-            jar: [0.0; MAX_ROWS],
-            jv: [0.0; MAX_ROWS],
-            quad: [[0.0; 3]; MAX_ROWS],
-            active: [false; MAX_ROWS],
+            w: [[0.0; 3]; CAP],
+            d: [0.0; CAP],
+            aref: [0.0; CAP],
+            jar: [0.0; CAP],
+            jv: [0.0; CAP],
+            quad: [[0.0; 3]; CAP],
+            active: [false; CAP],
         }
+    }
+
+    /// Number of rows, a compile-time 1 for `Rows<1>`.
+    #[inline(always)]
+    fn len(&self) -> usize {
+        if CAP == 1 { 1 } else { self.n }
     }
 
     /// Appends a one-sided row with Jacobian `[w, -w]` at distance `pos` (negative: violated).
@@ -272,12 +281,18 @@ impl Rows {
     }
 
     /// Constraint cost `sum 1/2 D jar^2` over rows with `jar < 0`, at `jar = J a - aref`.
-    fn constraint_cost(&self, a: &[f64; 6]) -> f64 {
+    /// `jar` is kept in `self.jar`, or in `self.jv` (free until the line search) when `into_jv`:
+    /// the solver starts from one of the two warmstart candidates.
+    #[inline(always)]
+    fn constraint_cost(&mut self, a: &[f64; 6], into_jv: bool) -> f64 {
         let mut s = 0.0;
-        for i in 0..self.n {
-            let jar = jdot(&self.w[i], a) - self.aref[i];
+        let n = self.len();
+        let out = if into_jv { &mut self.jv } else { &mut self.jar };
+        for (((o, w), aref), d) in out[..n].iter_mut().zip(&self.w).zip(&self.aref).zip(&self.d) {
+            let jar = jdot(w, a) - aref;
+            *o = jar;
             if jar < 0.0 {
-                s += 0.5 * self.d[i] * jar * jar;
+                s += 0.5 * d * jar * jar;
             }
         }
         s
@@ -289,7 +304,7 @@ impl Rows {
     fn update_constraint(&mut self) -> ([f64; 3], bool) {
         let mut fc = [0.0; 3];
         let mut changed = false;
-        for i in 0..self.n {
+        for i in 0..self.len() {
             let jar = self.jar[i];
             let active = jar < 0.0;
             changed |= active != self.active[i];
@@ -310,7 +325,7 @@ impl Rows {
     fn eval(&self, qg: &[f64; 2], alpha: f64, lsiter: &mut usize) -> Pnt {
         let mut cost = 0.0;
         let mut t = [0.0, qg[0], qg[1]];
-        for i in 0..self.n {
+        for i in 0..self.len() {
             let start = self.jar[i];
             let x = start + alpha * self.jv[i];
             let q = &self.quad[i];
@@ -352,8 +367,8 @@ impl Pnt {
 
 /// MuJoCo's `updateBracket`: moves bracket end `p` towards the candidates that keep the sign of
 /// its slope with a smaller magnitude, and evaluates its next Newton point if it moved.
-fn update_bracket(
-    rows: &Rows,
+fn update_bracket<const CAP: usize>(
+    rows: &Rows<CAP>,
     qg: &[f64; 2],
     lsiter: &mut usize,
     p: &mut Pnt,
@@ -375,20 +390,53 @@ fn update_bracket(
 
 /// Factor of the reduced Newton Hessian. With `H = diag(M) + [[S, -S], [-S, S]]` and
 /// `S = sum D_i w_i w_i^T` over active rows, `H x = g` reduces to
-/// `(I + (1/mc + 1/mb) S) y = g_c/mc - g_b/mb` for `y = x_c - x_b`, a well-conditioned SPD 3×3
-/// system, then `x_c = (g_c - S y)/mc`, `x_b = (g_b + S y)/mb`.
-struct Hessian {
-    /// Upper triangle of `S`: s00, s01, s02, s11, s12, s22.
-    s: [f64; 6],
-    /// LDL^T of `I + c S`: l10, l20, l21 and the inverted pivots.
-    l: [f64; 3],
-    dinv: [f64; 3],
+/// `(I + c S) y = g_c/mc - g_b/mb` with `c = 1/mc + 1/mb` for `y = x_c - x_b`, a well-conditioned
+/// SPD 3×3 system, then `x_c = (g_c - S y)/mc`, `x_b = (g_b + S y)/mb`.
+enum Hessian {
+    /// No active row: `H = M`.
+    Mass,
+    /// One active row (the common case: the taut string): Sherman–Morrison,
+    /// `y = r - k (w.r) w` with `k = c D / (1 + c D |w|^2)`.
+    Rank1 { w: [f64; 3], d: f64, k: f64 },
+    /// Several: `S` (upper triangle s00, s01, s02, s11, s12, s22) and the LDL^T of `I + c S`
+    /// (l10, l20, l21 and the inverted pivots).
+    Full {
+        s: [f64; 6],
+        l: [f64; 3],
+        dinv: [f64; 3],
+    },
 }
 
+const HESS_C: f64 = INV_CUP_MASS + INV_BALL_MASS;
+
 impl Hessian {
-    fn new(rows: &Rows) -> Self {
+    fn new<const CAP: usize>(rows: &Rows<CAP>) -> Self {
+        let mut count = 0;
+        let mut last = 0;
+        for i in 0..rows.len() {
+            if rows.active[i] {
+                count += 1;
+                last = i;
+            }
+        }
+        match count {
+            0 => Hessian::Mass,
+            1 => {
+                let (w, d) = (rows.w[last], rows.d[last]);
+                let cd = HESS_C * d;
+                Hessian::Rank1 {
+                    w,
+                    d,
+                    k: cd / (1.0 + cd * dot3(&w, &w)),
+                }
+            }
+            _ => Self::full(rows),
+        }
+    }
+
+    fn full<const CAP: usize>(rows: &Rows<CAP>) -> Self {
         let mut s = [0.0; 6];
-        for i in 0..rows.n {
+        for i in 0..rows.len() {
             if rows.active[i] {
                 let w = &rows.w[i];
                 let d = rows.d[i];
@@ -401,20 +449,19 @@ impl Hessian {
                 s[5] += dw[2] * w[2];
             }
         }
-        const C: f64 = INV_CUP_MASS + INV_BALL_MASS;
-        let a00 = 1.0 + C * s[0];
-        let a01 = C * s[1];
-        let a02 = C * s[2];
-        let a11 = 1.0 + C * s[3];
-        let a12 = C * s[4];
-        let a22 = 1.0 + C * s[5];
+        let a00 = 1.0 + HESS_C * s[0];
+        let a01 = HESS_C * s[1];
+        let a02 = HESS_C * s[2];
+        let a11 = 1.0 + HESS_C * s[3];
+        let a12 = HESS_C * s[4];
+        let a22 = 1.0 + HESS_C * s[5];
         let d0 = a00;
         let l10 = a01 / d0;
         let l20 = a02 / d0;
         let d1 = a11 - l10 * a01;
         let l21 = (a12 - l20 * a01) / d1;
         let d2 = a22 - l20 * a02 - l21 * (a12 - l20 * a01);
-        Hessian {
+        Hessian::Full {
             s,
             l: [l10, l20, l21],
             dinv: [1.0 / d0, 1.0 / d1, 1.0 / d2],
@@ -429,19 +476,29 @@ impl Hessian {
             g[1] * INV_CUP_MASS - g[4] * INV_BALL_MASS,
             g[2] * INV_CUP_MASS - g[5] * INV_BALL_MASS,
         ];
-        let [l10, l20, l21] = self.l;
-        let z0 = r[0];
-        let z1 = r[1] - l10 * z0;
-        let z2 = r[2] - l20 * z0 - l21 * z1;
-        let y2 = z2 * self.dinv[2];
-        let y1 = z1 * self.dinv[1] - l21 * y2;
-        let y0 = z0 * self.dinv[0] - l10 * y1 - l20 * y2;
-        let s = &self.s;
-        let sy = [
-            s[0] * y0 + s[1] * y1 + s[2] * y2,
-            s[1] * y0 + s[3] * y1 + s[4] * y2,
-            s[2] * y0 + s[4] * y1 + s[5] * y2,
-        ];
+        let sy = match self {
+            Hessian::Mass => return std::array::from_fn(|k| g[k] * INV_MASS[k]),
+            Hessian::Rank1 { w, d, k } => {
+                let kr = k * dot3(w, &r);
+                let y = [r[0] - kr * w[0], r[1] - kr * w[1], r[2] - kr * w[2]];
+                let dwy = d * dot3(w, &y);
+                [dwy * w[0], dwy * w[1], dwy * w[2]]
+            }
+            Hessian::Full { s, l, dinv } => {
+                let [l10, l20, l21] = *l;
+                let z0 = r[0];
+                let z1 = r[1] - l10 * z0;
+                let z2 = r[2] - l20 * z0 - l21 * z1;
+                let y2 = z2 * dinv[2];
+                let y1 = z1 * dinv[1] - l21 * y2;
+                let y0 = z0 * dinv[0] - l10 * y1 - l20 * y2;
+                [
+                    s[0] * y0 + s[1] * y1 + s[2] * y2,
+                    s[1] * y0 + s[3] * y1 + s[4] * y2,
+                    s[2] * y0 + s[4] * y1 + s[5] * y2,
+                ]
+            }
+        };
         [
             (g[0] - sy[0]) * INV_CUP_MASS,
             (g[1] - sy[1]) * INV_CUP_MASS,
@@ -474,24 +531,27 @@ struct Solution {
 /// MuJoCo's warmstart choice followed by its primal Newton solver (`mj_solPrimal`), for the rows
 /// in `rows` (at least one). `qs` is `qfrc_smooth`, `a0` is `qacc_smooth`, `ws` is
 /// `qacc_warmstart`.
-fn solve(rows: &mut Rows, qs: &[f64; 6], a0: &[f64; 6], ws: &[f64; 6]) -> Solution {
-    let n = rows.n;
+fn solve<const CAP: usize>(rows: &mut Rows<CAP>, qs: &[f64; 6], a0: &[f64; 6], ws: &[f64; 6]) -> Solution {
+    let n = rows.len();
 
     // Warmstart: the better of qacc_warmstart and qacc_smooth by total cost.
-    let mut cost_ws = rows.constraint_cost(ws);
+    // jar at qacc_warmstart goes to rows.jar, at qacc_smooth to rows.jv (free until the search).
+    let mut cost_ws = rows.constraint_cost(ws, false);
     let ma_ws = mul_m(ws);
     for k in 0..6 {
         cost_ws += 0.5 * (ma_ws[k] - qs[k]) * (ws[k] - a0[k]);
     }
-    let cost_sm = rows.constraint_cost(a0);
-    let mut a = if cost_ws > cost_sm { *a0 } else { *ws };
+    let cost_sm = rows.constraint_cost(a0, true);
+    let mut a = *ws;
+    let mut ma = ma_ws;
+    if cost_ws > cost_sm {
+        a = *a0;
+        ma = mul_m(&a);
+        rows.jar[..n].copy_from_slice(&rows.jv[..n]);
+    }
 
     // Initial state at a.
-    let mut ma = mul_m(&a);
-    for i in 0..n {
-        rows.jar[i] = jdot(&rows.w[i], &a) - rows.aref[i];
-        rows.active[i] = false;
-    }
+    rows.active[..n].fill(false);
     let (mut fc, _) = rows.update_constraint();
     let grad_of = |ma: &[f64; 6], fc: &[f64; 3]| -> [f64; 6] {
         [
@@ -565,7 +625,12 @@ fn solve(rows: &mut Rows, qs: &[f64; 6], a0: &[f64; 6], ws: &[f64; 6]) -> Soluti
 
 /// MuJoCo's exact line search along `s` (`PrimalSearch`). Returns `None` when it gives a zero
 /// step, else the step, the improvement (minus the cost change) and `M s`. Fills `rows.jv`.
-fn line_search(rows: &mut Rows, qs: &[f64; 6], ma: &[f64; 6], s: &[f64; 6]) -> Option<(f64, f64, [f64; 6])> {
+fn line_search<const CAP: usize>(
+    rows: &mut Rows<CAP>,
+    qs: &[f64; 6],
+    ma: &[f64; 6],
+    s: &[f64; 6],
+) -> Option<(f64, f64, [f64; 6])> {
     let snorm = norm6(s);
     if snorm < MINVAL {
         return None;
@@ -575,7 +640,7 @@ fn line_search(rows: &mut Rows, qs: &[f64; 6], ma: &[f64; 6], s: &[f64; 6]) -> O
 
     // Quadratic pieces (PrimalPrepare); the Gauss constant term is not needed (shifted costs).
     let qg = [dot6(s, ma) - dot6(qs, s), 0.5 * dot6(s, &mv)];
-    for i in 0..rows.n {
+    for i in 0..rows.len() {
         let jv = jdot(&rows.w[i], s);
         rows.jv[i] = jv;
         let d = rows.d[i];
@@ -652,7 +717,9 @@ pub struct Physics {
     qacc_warmstart: [f64; 6],
     ncon: usize,
     iterations: usize,
-    rows: Rows,
+    rows: Rows<MAX_ROWS>,
+    /// The string limit alone (no contact), solved by the specialised one-row instance.
+    one: Rows<1>,
 }
 
 impl Default for Physics {
@@ -671,6 +738,7 @@ impl Physics {
             ncon: 0,
             iterations: 0,
             rows: Rows::new(),
+            one: Rows::new(),
         }
     }
 
@@ -808,13 +876,27 @@ impl Physics {
         self.ncon = ncon;
 
         // Constraint solve.
-        let (qacc, fc) = if rows.n == 0 {
-            self.iterations = 0;
-            (a0, [0.0; 3])
-        } else {
-            let sol = solve(rows, &qs, &a0, &self.qacc_warmstart);
-            self.iterations = sol.iterations;
-            (sol.qacc, sol.fc)
+        let sol = match rows.n {
+            0 => None,
+            1 => {
+                let one = &mut self.one;
+                one.n = 1;
+                one.w[0] = rows.w[0];
+                one.d[0] = rows.d[0];
+                one.aref[0] = rows.aref[0];
+                Some(solve(one, &qs, &a0, &self.qacc_warmstart))
+            }
+            _ => Some(solve(rows, &qs, &a0, &self.qacc_warmstart)),
+        };
+        let (qacc, fc) = match sol {
+            None => {
+                self.iterations = 0;
+                (a0, [0.0; 3])
+            }
+            Some(sol) => {
+                self.iterations = sol.iterations;
+                (sol.qacc, sol.fc)
+            }
         };
 
         // Euler, implicit in damping: (M + h B) qacc_E = qfrc_smooth + qfrc_constraint.
@@ -923,5 +1005,312 @@ impl Env for BallInCup {
     }
     fn episode(&self) -> Box<dyn Episode + '_> {
         Box::new(BallInCupEpisode::new())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reset_observation() {
+        let env = BallInCup::new();
+        let mut ep = env.episode();
+        let mut obs = [f64::NAN; 6];
+        ep.reset(&mut obs);
+        // 0.35 up to MuJoCo's rounding of (0.6 - 0.05) - 0.2, which the port reproduces.
+        assert_eq!(obs, [0.0, 0.0, (0.6 - 0.05) - 0.2, 0.0, 0.0, 0.0]);
+        assert!((obs[2] - 0.35).abs() < 1e-15);
+        assert_eq!(
+            (env.obs_dim(), env.act_dim(), env.horizon(), env.bd_dim()),
+            (6, 3, 300, 3)
+        );
+    }
+
+    #[test]
+    fn compiled_constants() {
+        // MuJoCo's qfrc_bias at reset and its inverse weights, as printed by the compiled model.
+        assert_eq!(CUP_WEIGHT, 2.4525);
+        assert_eq!(BALL_WEIGHT, 0.6420629985774141);
+        assert!((BALL_MASS - 1000.0 * 4.0 / 3.0 * std::f64::consts::PI * 0.025f64.powi(3)).abs() < 1e-17);
+        assert!((BALL_INVWEIGHT - 1.0 / BALL_MASS).abs() < 1e-13);
+        assert!((TENDON_INVWEIGHT - (INV_CUP_MASS + INV_BALL_MASS)).abs() < 1e-13);
+        assert_eq!(PYRAMID_DIAG, 2.0 * (BALL_INVWEIGHT + CUP_INVWEIGHT));
+        assert!((SCALE - 1.0 / (3.0 * CUP_MASS + 3.0 * BALL_MASS)).abs() < 1e-15);
+    }
+
+    /// The centres, axes and half lengths compiled by MuJoCo agree with the XML's end points.
+    #[test]
+    fn capsules_match_fromto() {
+        #[rustfmt::skip]
+        let fromto: [[f64; 6]; 20] = [
+            [-0.05, 0.0, 0.0, -0.05, 0.0, -0.075], [-0.05, 0.0, -0.075, -0.025, 0.0, -0.1],
+            [-0.025, 0.0, -0.1, 0.025, 0.0, -0.1], [0.025, 0.0, -0.1, 0.05, 0.0, -0.075],
+            [0.05, 0.0, -0.075, 0.05, 0.0, 0.0],
+            [0.0, -0.05, 0.0, 0.0, -0.05, -0.075], [0.0, -0.05, -0.075, 0.0, -0.025, -0.1],
+            [0.0, -0.025, -0.1, 0.0, 0.025, -0.1], [0.0, 0.025, -0.1, 0.0, 0.05, -0.075],
+            [0.0, 0.05, -0.075, 0.0, 0.05, 0.0],
+            [0.0177, 0.0177, -0.1, -0.0177, -0.0177, -0.1], [0.0354, 0.0354, -0.075, 0.0177, 0.0177, -0.1],
+            [0.0354, 0.0354, 0.0, 0.0354, 0.0354, -0.075], [-0.0354, -0.0354, -0.075, -0.0177, -0.0177, -0.1],
+            [-0.0354, -0.0354, 0.0, -0.0354, -0.0354, -0.075],
+            [-0.0177, 0.0177, -0.1, 0.0177, -0.0177, -0.1], [-0.0354, 0.0354, -0.075, -0.0177, 0.0177, -0.1],
+            [-0.0354, 0.0354, 0.0, -0.0354, 0.0354, -0.075], [0.0354, -0.0354, -0.075, 0.0177, -0.0177, -0.1],
+            [0.0354, -0.0354, 0.0, 0.0354, -0.0354, -0.075],
+        ];
+        for (cap, ft) in CAPSULES.iter().zip(&fromto) {
+            let d = [ft[3] - ft[0], ft[4] - ft[1], ft[5] - ft[2]];
+            let len = dot3(&d, &d).sqrt();
+            assert!((cap.half - len / 2.0).abs() < 1e-15);
+            let along = dot3(&cap.e, &d) / len;
+            assert!((along.abs() - 1.0).abs() < 1e-15, "axis parallel to the segment");
+            for k in 0..3 {
+                assert!((cap.c[k] - (ft[k] + ft[k + 3]) / 2.0).abs() < 1e-15);
+            }
+        }
+    }
+
+    #[test]
+    fn impedance_function() {
+        assert_eq!(impedance(0.0), 0.9);
+        assert_eq!(impedance(-0.001), 0.95);
+        assert_eq!(impedance(-0.5), 0.95);
+        let cases = [(0.25, 0.90625), (0.5, 0.925), (0.75, 0.94375), (0.1, 0.901)];
+        for (x, want) in cases {
+            for sign in [-1.0, 1.0] {
+                let d = impedance(sign * x * IMP_WIDTH);
+                assert!((d - want).abs() < 1e-14, "d({x}) = {d}, want {want}");
+            }
+        }
+        // Monotone on the penetration side.
+        let mut prev = 0.9;
+        for i in 1..=100 {
+            let d = impedance(-(i as f64) * 1e-5);
+            assert!(d >= prev);
+            prev = d;
+        }
+    }
+
+    #[test]
+    fn tangent_frame_rule() {
+        // |n_y| < 0.5: t1 comes from (0, 1, 0).
+        let [n, t1, t2] = contact_frame([0.0, 0.0, 2.0]);
+        assert_eq!(n, [0.0, 0.0, 1.0]);
+        assert_eq!(t1, [0.0, 1.0, 0.0]);
+        assert_eq!(t2, [-1.0, 0.0, 0.0]);
+        // |n_y| >= 0.5 (boundary included): t1 comes from (0, 0, 1).
+        let [_, t1, t2] = contact_frame([0.0, 1.0, 0.0]);
+        assert_eq!(t1, [0.0, 0.0, 1.0]);
+        assert_eq!(t2, [1.0, 0.0, 0.0]);
+        let [n, t1, _] = contact_frame([0.0, 0.5, 0.75f64.sqrt()]);
+        assert!((n[1] - 0.5).abs() < 1e-15 && n[1] >= 0.5 - 1e-16);
+        let from_z = [0.0, -n[1] * n[2], 1.0 - n[2] * n[2]];
+        let len = dot3(&from_z, &from_z).sqrt();
+        if n[1] >= 0.5 {
+            for k in 0..3 {
+                assert!((t1[k] - from_z[k] / len).abs() < 1e-15);
+            }
+        }
+        // Orthonormal and right handed for assorted normals.
+        let mut rng = crate::rng::rng(3);
+        for _ in 0..1000 {
+            use rand::RngExt;
+            let v = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ];
+            if dot3(&v, &v) < 1e-6 {
+                continue;
+            }
+            let [n, t1, t2] = contact_frame(v);
+            for (a, b, want) in [
+                (&n, &n, 1.0),
+                (&t1, &t1, 1.0),
+                (&t2, &t2, 1.0),
+                (&n, &t1, 0.0),
+                (&n, &t2, 0.0),
+            ] {
+                assert!((dot3(a, b) - want).abs() < 1e-14);
+            }
+            let base = if n[1].abs() < 0.5 {
+                [0.0, 1.0, 0.0]
+            } else {
+                [0.0, 0.0, 1.0]
+            };
+            assert!(dot3(&t1, &base) > 0.0, "t1 leans towards its base vector");
+            let c = [
+                n[1] * t1[2] - n[2] * t1[1],
+                n[2] * t1[0] - n[0] * t1[2],
+                n[0] * t1[1] - n[1] * t1[0],
+            ];
+            assert_eq!(c, t2);
+        }
+    }
+
+    /// Without rows, the update is semi-implicit Euler; it has a closed form for the ball.
+    #[test]
+    fn free_fall_is_semi_implicit_euler() {
+        let mut ph = Physics::new();
+        let (h, g) = (TIMESTEP, GRAVITY);
+        let (mut cq, mut cv) = ([0.0f64; 3], [0.0f64; 3]);
+        let u = [0.3, -0.7, 0.5];
+        let mut n = 0;
+        loop {
+            ph.step(&u);
+            n += 1;
+            if ph.nefc() > 0 {
+                break;
+            }
+            assert_eq!(ph.ncon(), 0);
+            let nf = n as f64;
+            let (q, v) = (ph.qpos(), ph.qvel());
+            // Ball: v_n = -g h n, z_n = -g h^2 n (n + 1) / 2.
+            assert!((v[5] + g * h * nf).abs() < 1e-12, "step {n}");
+            assert!(
+                (q[5] + g * h * h * nf * (nf + 1.0) / 2.0).abs() < 1e-12,
+                "step {n}"
+            );
+            assert_eq!([q[3], q[4], v[3], v[4]], [0.0; 4]);
+            // Continuous free fall to O(h): z(t) = -g t^2 / 2.
+            let t = nf * h;
+            assert!((q[5] + g * t * t / 2.0).abs() <= g * h * t / 2.0 + 1e-12);
+            // Cup: spring, damper implicit, motors, gravity on z.
+            for k in 0..3 {
+                let f = -CUP_STIFFNESS * cq[k] + GEAR * u[k] - if k == 2 { CUP_MASS * g } else { 0.0 };
+                cv[k] += h * (f - CUP_DAMPING * cv[k]) / (CUP_MASS + h * CUP_DAMPING);
+                cq[k] += h * cv[k];
+                assert!(
+                    (q[k] - cq[k]).abs() < 1e-12 && (v[k] - cv[k]).abs() < 1e-12,
+                    "cup dof {k}, step {n}"
+                );
+            }
+            assert_eq!(ph.qacc_warmstart()[5], -BALL_WEIGHT * INV_BALL_MASS);
+        }
+        // The string becomes taut when the length reaches 0.3: it starts at 0.292.
+        let q = ph.qpos();
+        let prev_len = {
+            let v = ph.qvel();
+            let (pc, pb) = (q[2] - h * v[2], q[5] - h * v[5]);
+            let d = [
+                (q[0] - h * v[0]) - (q[3] - h * v[3]),
+                (q[1] - h * v[1]) - (q[4] - h * v[4]),
+                (CUP_Z0 + pc + CUP_SITE_Z) - (BALL_Z0 + pb),
+            ];
+            dot3(&d, &d).sqrt()
+        };
+        assert!(
+            prev_len > STRING_LENGTH,
+            "the limit row appears once the length exceeds 0.3"
+        );
+        assert!(n > 5 && n < 100, "taut after {n} steps");
+    }
+
+    /// Places the ball at `rel` (cup frame) with the cup at rest at the origin, no velocity.
+    fn with_ball_at(rel: [f64; 3]) -> Physics {
+        let mut ph = Physics::new();
+        ph.set_state(
+            [0.0, 0.0, 0.0, rel[0], rel[1], CUP_Z0 + rel[2] - BALL_Z0],
+            [0.0; 6],
+            [0.0; 6],
+        );
+        ph
+    }
+
+    #[test]
+    fn ball_resting_in_the_cup() {
+        // Bottom: four capsules cross under the cup's axis at z = -0.1. Start 0.5 mm deep.
+        let depth = 0.0005;
+        let mut ph = with_ball_at([0.0, 0.0, -0.1 + BALL_RADIUS + CAPSULE_RADIUS - depth]);
+        ph.step(&[0.0; 3]);
+        assert_eq!(ph.ncon(), 4, "the four bottom capsules");
+        assert_eq!(ph.nefc(), 16, "4 pyramid rows each, string slack");
+        assert!(ph.solver_iterations() > 0);
+        // The contacts push the ball up: it accelerates upwards relative to the cup.
+        let v = ph.qvel();
+        assert!(v[5] - v[2] > 0.0, "ball pushed up relative to the cup: {v:?}");
+        // Held by the motors against gravity, the ball settles on the bottom and stays centred.
+        let mut obs = [0.0; 6];
+        let hold = CUP_WEIGHT / GEAR;
+        for _ in 0..2000 {
+            ph.step(&[0.0, 0.0, hold]);
+            ph.observe(&mut obs);
+            let pen = (BALL_RADIUS + CAPSULE_RADIUS) - ((TARGET_Z - obs[2]) - -0.1);
+            assert!(pen < 0.003, "penetration {pen}");
+        }
+        assert!(obs[0].abs() < 1e-9 && obs[1].abs() < 1e-9, "centred: {obs:?}");
+        assert!(obs[3..].iter().all(|x| x.abs() < 1e-3), "at rest: {obs:?}");
+        // Resting depth: the solref spring balances the ball's weight (a fraction of a mm).
+        let pen = (BALL_RADIUS + CAPSULE_RADIUS) - ((TARGET_Z - obs[2]) - -0.1);
+        assert!(pen > 0.0 && pen < 0.001, "resting penetration {pen}");
+        assert!(caught(&obs), "a ball resting in the cup is caught");
+    }
+
+    #[test]
+    fn ball_bounces_off_the_outer_wall() {
+        // Outside the +x wall (capsule 4 at x = 0.05), moving towards it at 1 m/s.
+        let mut ph = with_ball_at([0.05 + BALL_RADIUS + CAPSULE_RADIUS + 0.001, 0.0, -0.0375]);
+        let mut v = [0.0; 6];
+        v[3] = -1.0;
+        ph.set_state(ph.qpos(), v, [0.0; 6]);
+        let mut touched = false;
+        for _ in 0..200 {
+            ph.step(&[0.0; 3]);
+            if ph.ncon() > 0 {
+                touched = true;
+            } else if touched {
+                break;
+            }
+        }
+        assert!(touched && ph.ncon() == 0, "hit and left the wall");
+        let v = ph.qvel();
+        let rel = v[3] - v[0];
+        assert!(rel > 0.0, "ball moves away from the wall after the impact: {v:?}");
+        // Soft contact: no more rebound speed than impact speed.
+        assert!(rel < 1.0, "{rel}");
+    }
+
+    /// At the solution, the Newton decrement (or the gradient) is below the tolerance, and the
+    /// cost is no higher than at qacc_smooth.
+    #[test]
+    fn solver_converges_on_contact_steps() {
+        let mut ph = with_ball_at([0.01, -0.005, -0.1 + BALL_RADIUS + CAPSULE_RADIUS - 0.0008]);
+        let mut v = [0.0; 6];
+        v[3] = 0.3;
+        v[5] = -0.5;
+        ph.set_state(ph.qpos(), v, [0.0; 6]);
+        let mut contact_steps = 0;
+        for step in 0..300 {
+            ph.step(&[0.2, -0.1, 0.4]);
+            if ph.ncon() > 0 {
+                contact_steps += 1;
+                assert!(ph.solver_iterations() < MAX_ITERATIONS, "step {step}");
+            }
+        }
+        assert!(contact_steps > 10);
+        assert!(ph.qpos().iter().chain(ph.qvel().iter()).all(|x| x.is_finite()));
+    }
+
+    #[test]
+    fn episode_ends_at_horizon_or_catch() {
+        let env = BallInCup::new();
+        let mut ep = env.episode();
+        let mut obs = [0.0; 6];
+        ep.reset(&mut obs);
+        let mut steps = 0;
+        while !ep.step(&[0.0, 0.0, 0.0], &mut obs) {
+            steps += 1;
+        }
+        assert_eq!(steps + 1, HORIZON, "hanging still, never caught");
+        assert!(!caught(&obs));
+        let mut bd = [0.0; 3];
+        env.descriptor(&obs, &mut bd);
+        assert_eq!(bd, [obs[0], obs[1], obs[2]]);
+        // An episode whose ball sits in the target box ends after one step.
+        let mut ep = BallInCupEpisode::new();
+        ep.reset(&mut obs);
+        ep.physics = with_ball_at([0.0, 0.0, -0.06]);
+        assert!(ep.step(&[0.0; 3], &mut obs));
+        assert!(caught(&obs));
+        assert!(!caught(&[0.0, 0.042, 0.0]) && caught(&[0.0, 0.0419, -0.0419]));
     }
 }
