@@ -172,16 +172,8 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<EnsembleModel, String> {
 impl EnsembleModel {
     /// Writes the model to `path` (temporary file + rename).
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
-        let path = path.as_ref();
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| Error::io(path, e))?;
-        tmp.write_all(&to_bytes(self)).map_err(|e| Error::io(path, e))?;
-        tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
-        tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
-        Ok(())
+        let bytes = to_bytes(self);
+        crate::data::npz::write_atomic(path.as_ref(), |w| w.write_all(&bytes))
     }
 
     /// Reads and validates a model file; any problem is one error naming the file.
