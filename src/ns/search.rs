@@ -21,7 +21,7 @@ use super::archive::{AddStrategy, Archive};
 use super::emitter::{Emitter, Mutation};
 use super::evaluator::{EnvEvaluator, Evaluation, Evaluator};
 use super::novelty::{Aggregation, novelty, novelty_members};
-use super::traj::gather2;
+use super::traj::{empty_like, gather2_into};
 use crate::env::Env;
 use crate::policy::{Controller, PARAM_BOUNDS, Trajectories};
 use crate::rng::{derive_seed, task_rng};
@@ -582,6 +582,7 @@ pub fn run_observed(
         members,
     };
     let mut evaluations = mu as u64;
+    let mut spare = empty_like(&pop.trajectories);
 
     let mut tg = t0;
     for generation in 0..=cfg.generations {
@@ -645,12 +646,12 @@ pub fn run_observed(
                 (Some(a), Some(b)) => Some(gather_members(a, b, mu, lambda, d, &picks)),
                 _ => None,
             };
-            pop = Population {
-                trajectories: gather2(&pop.trajectories, &off, &picks),
-                novelty: order.iter().map(|&j| nov[j]).collect(),
-                born,
-                members,
-            };
+            // Survivors are copied into the spare buffers (reused: no fresh pages each generation).
+            gather2_into(&mut spare, &pop.trajectories, &off, &picks);
+            std::mem::swap(&mut spare, &mut pop.trajectories);
+            pop.novelty = order.iter().map(|&j| nov[j]).collect();
+            pop.born = born;
+            pop.members = members;
         } else {
             let mut ar = task_rng(derive_seed(seed, STREAM_ARCHIVE), 0);
             let added = archive.add(&pop.trajectories, &pop.novelty, 0, &mut ar);

@@ -53,9 +53,25 @@ pub fn append_rows(dst: &mut Trajectories, src: &Trajectories, rows: &[usize]) {
 /// The rows picked from two batches: `(0, i)` is row `i` of `a`, `(1, i)` row `i` of `b`.
 pub fn gather2(a: &Trajectories, b: &Trajectories, picks: &[(u8, usize)]) -> Trajectories {
     let mut out = empty_like(a);
-    reserve(&mut out, picks.len());
-    for &(which, i) in picks {
-        append_rows(&mut out, if which == 0 { a } else { b }, &[i]);
-    }
+    gather2_into(&mut out, a, b, picks);
     out
+}
+
+/// As [`gather2`], into `out` (cleared first, its allocations reused).
+pub fn gather2_into(out: &mut Trajectories, a: &Trajectories, b: &Trajectories, picks: &[(u8, usize)]) {
+    out.n = 0;
+    out.states.clear();
+    out.actions.clear();
+    out.lengths.clear();
+    out.params.clear();
+    out.bd.clear();
+    out.horizon = a.horizon;
+    out.obs_dim = a.obs_dim;
+    out.act_dim = a.act_dim;
+    out.n_params = a.n_params;
+    out.bd_dim = a.bd_dim;
+    reserve(out, picks.len());
+    for &(which, i) in picks {
+        append_rows(out, if which == 0 { a } else { b }, &[i]);
+    }
 }
