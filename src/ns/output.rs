@@ -51,12 +51,17 @@ fn arrays(tr: &Trajectories, novelty: &[f64], generation: &[u64]) -> Vec<(&'stat
 pub fn write_outputs(dir: &Path, res: &NsResult) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let a = &res.archive;
-    write_npz(
-        dir.join("archive.npz"),
-        &arrays(a.trajectories(), a.novelty(), a.generation()),
-    )?;
+    // The environment, so that `eval` can refuse a model trained for another one.
+    let env = res
+        .evaluator
+        .split_once(':')
+        .map_or(res.evaluator.as_str(), |(_, e)| e);
+    let mut aa = arrays(a.trajectories(), a.novelty(), a.generation());
+    aa.push(("env", Array::string(env)));
+    write_npz(dir.join("archive.npz"), &aa)?;
     let p = &res.population;
     let mut pa = arrays(&p.trajectories, &p.novelty, &p.born);
+    pa.push(("env", Array::string(env)));
     if let Some((m, data)) = &p.members {
         pa.push((
             "member_bd",
