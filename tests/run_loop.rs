@@ -208,3 +208,23 @@ fn print_config_round_trips() {
         mbns::experiment::RunConfig::default()
     );
 }
+
+#[test]
+fn every_shipped_experiment_config_is_valid() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            let text = std::fs::read_to_string(&p).unwrap();
+            // Sweep files carry a [sweep] section on top of a run configuration.
+            if text.contains("[sweep") {
+                continue;
+            }
+            let cfg = mbns::experiment::RunConfig::from_file(&p).unwrap_or_else(|e| panic!("{e}"));
+            cfg.check().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 5, "quickstart, three study settings, one refinement example");
+}
