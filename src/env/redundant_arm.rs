@@ -519,7 +519,7 @@ mod tests {
 
     const N: usize = 20;
 
-    /// Golden constants printed by `python3 scripts/arm_reference.py` (a plain numpy reading of the
+    /// Golden constants printed by `python3 tools/arm_reference.py` (a plain numpy reading of the
     /// spec, independent of this file). numpy's and Rust's libm may differ in the last ulp.
     const RESET_OBS: [f64; 22] = [
         0.2,
@@ -722,7 +722,7 @@ mod tests {
     }
 
     /// `theta = [d, c, c, ..., c]`, `omega = [w/20; 19] ++ [0]`: the family the illegal cases were
-    /// found in (scripts/arm_reference.py; each case fails exactly one check, by a margin > 1e-3).
+    /// found in (tools/arm_reference.py; each case fails exactly one check, by a margin > 1e-3).
     fn family(d: f64, c: f64, w: f64) -> (Vec<f64>, Vec<f64>) {
         let mut theta = vec![c; N];
         theta[0] = d;

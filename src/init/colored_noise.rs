@@ -11,7 +11,7 @@
 //! The series then has unit variance around its own mean in expectation; its mean is the DC term,
 //! a random offset left in as the package does (a second moment of `1 + s_0² / (2 Σ w_k²)`, about
 //! 1.07 for pink noise over 1024 steps). A golden test feeds the package and this port the same
-//! normals (`scripts/colored_noise_reference.py`).
+//! normals (`tools/colored_noise_reference.py`).
 
 use std::sync::Arc;
 
@@ -231,7 +231,7 @@ mod tests {
     }
 
     /// Golden values from the `colorednoise` package itself, fed the same fixed "normals"
-    /// (`scripts/colored_noise_reference.py`); numpy's pocketfft and rustfft agree to rounding.
+    /// (`tools/colored_noise_reference.py`); numpy's pocketfft and rustfft agree to rounding.
     #[test]
     fn matches_the_colorednoise_package() {
         /// Length, beta, fmin, indices, values.
