@@ -1,7 +1,7 @@
 """Straightforward numpy reading of the redundant-arm spec (shared/specs/environments.md).
 
 Independent oracle for the golden constants in src/env/redundant_arm.rs tests:
-`python3 scripts/arm_reference.py` prints them. Written from the spec, not from the Rust code.
+`python3 tools/arm_reference.py` prints them. Written from the spec, not from the Rust code.
 """
 import numpy as np
 

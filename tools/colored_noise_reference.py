@@ -1,6 +1,6 @@
 """Golden values for src/init/colored_noise.rs from the `colorednoise` package itself.
 
-`pip install numpy colorednoise; python3 scripts/colored_noise_reference.py`. The package's normal
+`pip install numpy colorednoise; python3 tools/colored_noise_reference.py`. The package's normal
 generator is replaced by a fixed sequence (first call: z_k = sin(1.3 k + 0.2), second call:
 z_k = cos(0.7 k + 0.1), each times the package's `scale`), so the Rust port can be fed the same
 numbers and compared value by value.

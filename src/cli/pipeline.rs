@@ -193,6 +193,9 @@ pub struct NsArgs {
     /// How the model predicts (with --model): mean, ts1, tsinf, sample.
     #[arg(long, default_value = "mean")]
     propagation: String,
+    /// With --model: stop predicted rollouts where the real system would (illegal arm move, catch).
+    #[arg(long)]
+    model_termination: bool,
     /// Output folder: archive.npz, population.npz, log.csv, config.toml.
     #[arg(long)]
     out: PathBuf,
@@ -220,7 +223,8 @@ pub fn ns(a: NsArgs, quiet: bool) -> Result<()> {
                 .map(|p| p.display().to_string())
                 .unwrap_or_default();
             let mut ev = ns::ModelEvaluator::new(m, env.as_ref(), mode, checked.novelty_aggregation, a.seed)
-                .with_context(|| path)?;
+                .with_context(|| path)?
+                .with_termination(a.model_termination);
             ns::run(env.as_ref(), &mut ev, &cfg, a.seed, &mut tick)?
         }
         None => {

@@ -992,6 +992,10 @@ impl Episode for BallInCupEpisode {
 }
 
 impl Env for BallInCup {
+    /// The catch test on the predicted observation (exact: it only reads the observation).
+    fn predicted_end(&self, _prev: &[f64], next: &[f64]) -> Option<super::End> {
+        caught(next).then_some(super::End::Reached)
+    }
     fn name(&self) -> &str {
         "ball_in_cup"
     }

@@ -33,6 +33,22 @@ pub trait Env: Send + Sync {
     fn descriptor(&self, final_obs: &[f64], bd: &mut [f64]);
     /// A fresh episode; call [`Episode::reset`] before stepping it.
     fn episode(&self) -> Box<dyn Episode + '_>;
+    /// Whether the move from observation `prev` to `next` would end an episode of the real system,
+    /// as far as observations can tell. Lets a rollout on a learned model stop where the real
+    /// system would. Default: never.
+    fn predicted_end(&self, prev: &[f64], next: &[f64]) -> Option<End> {
+        let _ = (prev, next);
+        None
+    }
+}
+
+/// How an episode ends on a step (see [`Env::predicted_end`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum End {
+    /// The new state is reached and recorded, then the episode ends (a catch).
+    Reached,
+    /// The move is refused: the state stays the previous one, recorded again (an illegal move).
+    Refused,
 }
 
 /// The mutable state of one run of an environment.

@@ -484,6 +484,34 @@ impl Episode for ArmEpisode<'_> {
 }
 
 impl Env for RedundantArm {
+    /// The legality checks on the predicted joint angles (`theta = obs * pi`): arena, walls and
+    /// self-collision exactly; the speed check with the last joint's speed estimated from the two
+    /// observations (the observation holds no speeds).
+    fn predicted_end(&self, prev: &[f64], next: &[f64]) -> Option<super::End> {
+        let n = self.n;
+        if next.iter().any(|x| !x.is_finite()) {
+            return Some(super::End::Refused);
+        }
+        let mut theta = [0.0; 64];
+        let mut xs = [0.0; 65];
+        let mut ys = [0.0; 65];
+        let (mut tv, mut xv, mut yv);
+        let (theta, xs, ys): (&mut [f64], &mut [f64], &mut [f64]) = if n <= 64 {
+            (&mut theta[..n], &mut xs[..n + 1], &mut ys[..n + 1])
+        } else {
+            tv = vec![0.0; n];
+            xv = vec![0.0; n + 1];
+            yv = vec![0.0; n + 1];
+            (&mut tv[..], &mut xv[..], &mut yv[..])
+        };
+        for (t, o) in theta.iter_mut().zip(next) {
+            *t = o * std::f64::consts::PI;
+        }
+        self.fk(theta, xs, ys);
+        let omega_last = (next[n - 1] - prev[n - 1]) * std::f64::consts::PI / (2.0 * DT);
+        self.check([prev[n], prev[n + 1]], xs, ys, omega_last)
+            .map(|_| super::End::Refused)
+    }
     fn name(&self) -> &str {
         if self.walls {
             "redundant_arm"

@@ -97,6 +97,9 @@ pub struct LoopSection {
     pub real_budget: Option<usize>,
     /// How the ensemble predicts the next state during the search.
     pub propagation: Propagation,
+    /// Stop rollouts on the model where the environment's termination rules, applied to the
+    /// predicted observations, would stop the real system (an illegal arm move, a catch).
+    pub model_termination: bool,
 }
 
 impl Default for LoopSection {
@@ -109,6 +112,7 @@ impl Default for LoopSection {
             warm_start: false,
             real_budget: None,
             propagation: Propagation::Mean,
+            model_termination: false,
         }
     }
 }

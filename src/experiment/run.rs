@@ -229,7 +229,8 @@ pub fn run(
             c.loop_.propagation,
             c.ns.novelty_aggregation,
             seed_model,
-        )?;
+        )?
+        .with_termination(c.loop_.model_termination);
         let res: NsResult = crate::ns::run(
             env,
             &mut ev,

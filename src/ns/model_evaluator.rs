@@ -22,6 +22,8 @@ pub struct ModelEvaluator<'a> {
     mode: Propagation,
     /// Single-member models, built only when per-member descriptors are asked for.
     members: Vec<EnsembleModel>,
+    /// Stop each predicted rollout where the real system would (see [`Env::predicted_end`]).
+    termination: bool,
     seed: u64,
     calls: u64,
     model_steps: u64,
@@ -62,11 +64,20 @@ impl<'a> ModelEvaluator<'a> {
             env,
             mode,
             members,
+            termination: false,
             seed,
             calls: 0,
             model_steps: 0,
             name: format!("model:{}", env.name()),
         })
+    }
+
+    /// Ends predicted rollouts where the environment's own termination rules, applied to the
+    /// predicted observations, would end a real episode (off by default: the model runs the full
+    /// horizon).
+    pub fn with_termination(mut self, on: bool) -> Self {
+        self.termination = on;
+        self
     }
 
     /// Model steps taken so far (rollouts × horizon, members not counted).
@@ -87,6 +98,33 @@ fn clamp_bd(bd: &mut [f64], bounds: &[[f64; 2]]) {
     for (x, [lo, hi]) in bd.iter_mut().zip(bounds) {
         *x = if x.is_finite() { x.clamp(*lo, *hi) } else { *lo };
     }
+}
+
+/// Cuts every predicted trajectory at the first step the real system would end on, in the
+/// rollout layout (NaN after the last state), and updates its final state.
+fn truncate(env: &dyn Env, tr: &mut Trajectories, fin: &mut [f64]) {
+    use crate::env::End;
+    let (h, o, a) = (tr.horizon, tr.obs_dim, tr.act_dim);
+    tr.states
+        .par_chunks_mut((h + 1) * o)
+        .zip(tr.actions.par_chunks_mut(h * a))
+        .zip(tr.lengths.par_iter_mut())
+        .zip(fin.par_chunks_mut(o))
+        .for_each(|(((st, ac), len), f)| {
+            for t in 1..=h {
+                let (prev, next) = st[(t - 1) * o..(t + 1) * o].split_at_mut(o);
+                match env.predicted_end(prev, next) {
+                    None => continue,
+                    Some(End::Refused) => next.copy_from_slice(prev),
+                    Some(End::Reached) => {}
+                }
+                *len = t;
+                f.copy_from_slice(&st[t * o..(t + 1) * o]);
+                st[(t + 1) * o..].fill(f64::NAN);
+                ac[t * a..].fill(f64::NAN);
+                break;
+            }
+        });
 }
 
 impl Evaluator for ModelEvaluator<'_> {
@@ -136,6 +174,9 @@ impl Evaluator for ModelEvaluator<'_> {
                 }
             });
         tr.lengths.fill(h);
+        if self.termination {
+            truncate(env, &mut tr, &mut fin);
+        }
         for i in 0..n {
             let bd = &mut tr.bd[i * d..(i + 1) * d];
             env.descriptor(&fin[i * o..(i + 1) * o], bd);
@@ -166,5 +207,73 @@ impl Evaluator for ModelEvaluator<'_> {
 
     fn name(&self) -> &str {
         &self.name
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn predicted_rollouts_stop_where_the_real_arm_would() {
+        let env = crate::env::make("redundant_arm").unwrap();
+        let (h, o) = (env.horizon(), env.obs_dim());
+        // A real trajectory's states, then a jump that folds every joint: the arm leaves the arena.
+        let ctrl = Controller::new(o, env.act_dim());
+        let params = vec![0.0; ctrl.n_params()];
+        let real = crate::policy::rollout(env.as_ref(), &params);
+        let mut tr = Trajectories::empty(env.as_ref(), 1, ctrl.n_params());
+        tr.states[..(h + 1) * o].copy_from_slice(&real.states_of(0)[..(h + 1) * o]);
+        let legal = real.lengths[0];
+        assert!(legal >= 5, "{legal}");
+        // Fill NaN slots with the last real state (a model would keep predicting).
+        let last = real.final_state(0).to_vec();
+        for t in legal + 1..=h {
+            tr.states[t * o..(t + 1) * o].copy_from_slice(&last);
+        }
+        tr.actions.fill(0.0);
+        tr.lengths.fill(h);
+        let bad = 3;
+        for x in &mut tr.states[bad * o..bad * o + o - 2] {
+            *x = 0.9; // theta = 0.9 pi everywhere: the arm curls far outside [0, 1)^2
+        }
+        let mut fin = tr.states[h * o..].to_vec();
+        truncate(env.as_ref(), &mut tr, &mut fin);
+        assert_eq!(tr.lengths[0], bad);
+        // Refused: the state stays the previous one, recorded again, NaN after.
+        assert_eq!(
+            &tr.states[bad * o..(bad + 1) * o],
+            &tr.states[(bad - 1) * o..bad * o]
+        );
+        assert_eq!(fin, &tr.states[bad * o..(bad + 1) * o]);
+        assert!(tr.states[(bad + 1) * o..].iter().all(|x| x.is_nan()));
+        assert!(tr.actions[bad * env.act_dim()..].iter().all(|x| x.is_nan()));
+    }
+
+    #[test]
+    fn real_legal_moves_are_not_flagged_and_a_catch_is() {
+        let env = crate::env::make("redundant_arm_no_walls").unwrap();
+        let o = env.obs_dim();
+        let init = crate::init::make("random-actions", &Default::default()).unwrap();
+        let tr = init.gather(env.as_ref(), 10, 4).unwrap();
+        let (mut moves, mut flagged) = (0, 0);
+        for i in 0..tr.n {
+            let s = tr.states_of(i);
+            // The last move of an episode may be a refused one (recorded unchanged).
+            for t in 1..tr.lengths[i] {
+                moves += 1;
+                let (p, n) = (&s[(t - 1) * o..t * o], &s[t * o..(t + 1) * o]);
+                flagged += usize::from(env.predicted_end(p, n).is_some());
+            }
+        }
+        // The speed check uses an estimated joint speed, so a rare legal move may be flagged.
+        assert!(flagged * 100 <= moves, "{flagged} of {moves} legal moves flagged");
+        let bic = crate::env::make("ball_in_cup").unwrap();
+        let caught = [0.01, -0.02, 0.03, 0.0, 0.0, 0.0];
+        assert_eq!(
+            bic.predicted_end(&caught, &caught),
+            Some(crate::env::End::Reached)
+        );
+        assert_eq!(bic.predicted_end(&caught, &[0.0, 0.0, 0.35, 0.0, 0.0, 0.0]), None);
     }
 }
