@@ -147,6 +147,39 @@ fn gather_train_rollout_eval_ns_pipeline() {
         s(&ns_out),
         "-q",
     ]));
+    // Same seed, 1 and 2 threads: the same archive, on the model.
+    for (t, dir) in [("1", "ns1"), ("2", "ns2")] {
+        let o = Command::new(env!("CARGO_BIN_EXE_mbns"))
+            .args([
+                "ns",
+                "--env",
+                "redundant_arm",
+                "--model",
+                s(&model),
+                "--generations",
+                "3",
+                "--opt",
+                "mu=10",
+                "--opt",
+                "lambda=20",
+                "--opt",
+                "k=5",
+                "--seed",
+                "5",
+                "--out",
+                s(&d.join(dir)),
+                "-q",
+            ])
+            .env("RAYON_NUM_THREADS", t)
+            .output()
+            .unwrap();
+        ok(&o);
+    }
+    for f in ["archive.npz", "population.npz", "evaluated.npz"] {
+        let same =
+            std::fs::read(d.join("ns1").join(f)).unwrap() == std::fs::read(d.join("ns2").join(f)).unwrap();
+        assert!(same, "{f}: 1 vs 2 threads");
+    }
     let a = Npz::read(ns_out.join("archive.npz")).unwrap();
     assert_eq!(a.floats("states").unwrap().0[1..], [251, 22]);
     assert!(

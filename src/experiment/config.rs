@@ -262,13 +262,24 @@ pub fn annotated(cfg: &RunConfig) -> String {
         out.push('\n');
         // Optional keys have no TOML value when unset: show them commented out.
         let optional = match line.trim() {
-            "[model]" => Some(("max_epochs", "# max_epochs = 100          # unset: no cap on epochs")),
-            "[ns]" => Some(("coverage_cells", "# coverage_cells = 50       # unset: 50 per dimension in 2-D, 20 in 3-D")),
-            "[loop]" => Some(("real_budget", "# real_budget = 400         # unset: no cap on real evaluations")),
+            "[model]" => Some((
+                "max_epochs",
+                "# max_epochs = 100          # unset: no cap on epochs",
+            )),
+            "[ns]" => Some((
+                "coverage_cells",
+                "# coverage_cells = 50       # unset: 50 per dimension in 2-D, 20 in 3-D",
+            )),
+            "[loop]" => Some((
+                "real_budget",
+                "# real_budget = 400         # unset: no cap on real evaluations",
+            )),
             _ => None,
         };
         if let Some((key, text)) = optional
-            && !body.lines().any(|l| l.trim_start().starts_with(&format!("{key} =")))
+            && !body
+                .lines()
+                .any(|l| l.trim_start().starts_with(&format!("{key} =")))
         {
             out.push_str(text);
             out.push('\n');
