@@ -6,6 +6,7 @@
 mod bench;
 mod pipeline;
 mod progress;
+mod sweep;
 
 use std::path::PathBuf;
 
@@ -41,6 +42,10 @@ enum Cmd {
     Ns(pipeline::NsArgs),
     /// The full model-based NS loop from a TOML configuration, with checkpoints and resume.
     Run(pipeline::RunArgs),
+    /// A grid of seeded runs comparing initializers (envs × inits × budgets × repetitions × keys).
+    Sweep(sweep::SweepArgs),
+    /// Merge a sweep's cells into results.csv, report.md (the study's tables) and PNG plots.
+    Report(sweep::ReportArgs),
     /// Measure speed; prints a table, or one JSON object per line with --json.
     Bench(bench::BenchArgs),
 }
@@ -143,6 +148,8 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Eval(a) => pipeline::eval(a),
         Cmd::Ns(a) => pipeline::ns(a, cli.quiet),
         Cmd::Run(a) => pipeline::run(a, cli.quiet),
+        Cmd::Sweep(a) => sweep::sweep(a, cli.quiet),
+        Cmd::Report(a) => sweep::report(a, cli.quiet),
         Cmd::Bench(a) => bench::run(a),
     }
 }

@@ -1,0 +1,575 @@
+//! `mbns report DIR`: merges a sweep's cells into `results.csv`, `report.md` and PNG plots.
+//!
+//! - `results.csv`: tidy, one row per cell and horizon, sorted by cell index: `index, cell, env,
+//!   init, episodes, repetition, <other swept keys>, seed, transitions, train_epochs,
+//!   train_holdout_loss, horizon, mean, std, median, count`. No timings, so sharded and unsharded
+//!   sweeps give the same bytes.
+//! - `report.md`: per environment (and combination of other swept keys) the study's table, rows
+//!   budget × horizon, columns initializers, `mean ± std` pooled over every value of every
+//!   repetition (exact, from each cell's count, mean and std; for the full horizon, from the
+//!   per-trajectory errors), then the full-horizon medians.
+//! - `plots/`: per group, `*_descriptors.png` (training-data histograms per descriptor dimension,
+//!   one line per initializer, the study's Fig. 3), `*_actions.png`, `*_error_along.png` (mean
+//!   prediction error along the trajectory, one panel per budget), and for full-loop sweeps
+//!   `*_coverage.png` (real-archive coverage vs real evaluations) and `*_archives.png` (final
+//!   archive descriptors).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use super::plots::{self, Panel, Series, Style};
+use super::sweep::{CellResult, SweepInfo, read_result};
+use crate::data::npz::write_atomic;
+use crate::eval::Stats;
+use crate::{Error, Result};
+
+/// What `report` found and wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportOutcome {
+    /// Cells with a result.
+    pub cells: usize,
+    /// Cells of the grid.
+    pub expected: usize,
+    /// Every file written.
+    pub files: Vec<PathBuf>,
+}
+
+/// Reads `DIR/sweep.json` and every `DIR/cells/*/result.json`, sorted by cell index.
+pub fn load(dir: &Path) -> Result<(SweepInfo, Vec<CellResult>)> {
+    let ip = dir.join("sweep.json");
+    let text = std::fs::read_to_string(&ip).map_err(|e| Error::io(&ip, e))?;
+    let info: SweepInfo = serde_json::from_str(&text).map_err(|e| Error::bad_file(&ip, e.to_string()))?;
+    let cd = dir.join("cells");
+    let mut cells = vec![];
+    if let Ok(rd) = std::fs::read_dir(&cd) {
+        for e in rd.flatten() {
+            if let Some(r) = read_result(&e.path().join("result.json")) {
+                cells.push(r);
+            }
+        }
+    }
+    cells.sort_by_key(|c| c.index);
+    cells.dedup_by_key(|c| c.index);
+    Ok((info, cells))
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+fn num(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x}")
+    } else {
+        "NaN".into()
+    }
+}
+
+/// The tidy table: one row per cell and horizon.
+pub fn results_csv(info: &SweepInfo, cells: &[CellResult]) -> String {
+    let mut out = String::from("index,cell,env,init,episodes,repetition");
+    for k in &info.extra_keys {
+        out.push(',');
+        out.push_str(&csv_field(k));
+    }
+    out.push_str(",seed,transitions,train_epochs,train_holdout_loss,horizon,mean,std,median,count\n");
+    for c in cells {
+        let extras: BTreeMap<&str, &str> = c.extras.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+        for h in &c.horizons {
+            let _ = write!(
+                out,
+                "{},{},{},{},{},{}",
+                c.index,
+                csv_field(&c.id),
+                csv_field(&c.env),
+                csv_field(&c.init),
+                c.episodes,
+                c.repetition
+            );
+            for k in &info.extra_keys {
+                out.push(',');
+                out.push_str(&csv_field(extras.get(k.as_str()).copied().unwrap_or("")));
+            }
+            let _ = writeln!(
+                out,
+                ",{},{},{},{},{},{},{},{},{}",
+                c.seed,
+                c.transitions,
+                c.train_epochs,
+                num(c.train_holdout_loss),
+                csv_field(&h.horizon),
+                num(h.mean),
+                num(h.std),
+                num(h.median),
+                h.count
+            );
+        }
+    }
+    out
+}
+
+/// Mean and std of the union of samples given by (count, mean, std) each (population std).
+pub fn pooled(parts: &[(usize, f64, f64)]) -> (f64, f64) {
+    let n: usize = parts.iter().map(|p| p.0).sum();
+    if n == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let nf = n as f64;
+    let mean = parts.iter().map(|&(c, m, _)| c as f64 * m).sum::<f64>() / nf;
+    let ex2 = parts
+        .iter()
+        .map(|&(c, m, s)| c as f64 * (s * s + m * m))
+        .sum::<f64>()
+        / nf;
+    (mean, (ex2 - mean * mean).max(0.0).sqrt())
+}
+
+fn fmt_pm(m: f64, s: f64) -> String {
+    if !m.is_finite() {
+        return "—".into();
+    }
+    format!("{} ± {}", sig(m), sig(s))
+}
+
+fn sig(x: f64) -> String {
+    if !x.is_finite() {
+        return "NaN".into();
+    }
+    let a = x.abs();
+    if a != 0.0 && !(1e-3..1e4).contains(&a) {
+        format!("{x:.3e}")
+    } else {
+        format!("{x:.4}")
+    }
+}
+
+/// A group of cells sharing env and other swept values: (env, extras label) → cells.
+fn groups(cells: &[CellResult]) -> BTreeMap<(String, String), Vec<&CellResult>> {
+    let mut g: BTreeMap<(String, String), Vec<&CellResult>> = BTreeMap::new();
+    for c in cells {
+        let label = c
+            .extras
+            .iter()
+            .map(|(k, v)| format!("{k} = {v}"))
+            .collect::<Vec<_>>()
+            .join(", ");
+        g.entry((c.env.clone(), label)).or_default().push(c);
+    }
+    g
+}
+
+fn file_stem(env: &str, label: &str) -> String {
+    let mut s = String::from(env);
+    if !label.is_empty() {
+        s.push('_');
+        for ch in label.chars() {
+            if ch.is_ascii_alphanumeric() || ch == '-' || ch == '.' {
+                s.push(ch);
+            } else if !s.ends_with('_') {
+                s.push('_');
+            }
+        }
+    }
+    s.trim_end_matches('_').to_string()
+}
+
+/// Full-horizon errors pooled over cells.
+fn full_values(cs: &[&CellResult]) -> Vec<f64> {
+    cs.iter()
+        .flat_map(|c| c.full_per_trajectory.iter().copied())
+        .collect()
+}
+
+/// `report.md`.
+pub fn report_md(info: &SweepInfo, cells: &[CellResult]) -> String {
+    let mut out = String::from("# Sweep report\n\n");
+    let _ = writeln!(
+        out,
+        "{} of {} cells finished. Environments {}; initializers {}; budgets {:?} episodes; {} repetitions{}{}.\n",
+        cells.len(),
+        info.cells,
+        info.envs.join(", "),
+        info.inits.join(", "),
+        info.episodes,
+        info.repetitions,
+        if info.extra_keys.is_empty() {
+            String::new()
+        } else {
+            format!("; also swept: {}", info.extra_keys.join(", "))
+        },
+        if info.full_loop {
+            "; full MB-NS loop per cell"
+        } else {
+            ""
+        }
+    );
+    out.push_str(
+        "Prediction errors of the model trained on each initializer's data, on the shared test \
+         trajectories: n-step errors are mean ± std of the absolute per-dimension error pooled over \
+         dimensions, start times, trajectories and repetitions; `full` is the Euclidean error after \
+         the whole trajectory, mean ± std over trajectories and repetitions. `n` is the number of \
+         repetitions finished.\n\n",
+    );
+    for ((env, label), cs) in groups(cells) {
+        let _ = writeln!(
+            out,
+            "## {env}{}\n",
+            if label.is_empty() {
+                String::new()
+            } else {
+                format!(" ({label})")
+            }
+        );
+        let inits: Vec<&String> = info
+            .inits
+            .iter()
+            .filter(|i| cs.iter().any(|c| &c.init == *i))
+            .collect();
+        let horizons: Vec<String> = cs
+            .first()
+            .map(|c| c.horizons.iter().map(|h| h.horizon.clone()).collect())
+            .unwrap_or_default();
+        let _ = write!(out, "| budget | horizon |");
+        for i in &inits {
+            let _ = write!(out, " {i} |");
+        }
+        out.push_str("\n|---:|---:|");
+        out.push_str(&"---|".repeat(inits.len()));
+        out.push('\n');
+        let sel = |i: &str, b: usize| -> Vec<&CellResult> {
+            cs.iter()
+                .copied()
+                .filter(|c| c.init == i && c.episodes == b)
+                .collect()
+        };
+        for &b in &info.episodes {
+            for h in &horizons {
+                let _ = write!(out, "| {b} | {h} |");
+                for i in &inits {
+                    let s = sel(i, b);
+                    let txt = if s.is_empty() {
+                        "—".to_string()
+                    } else if h == "full" {
+                        let st = Stats::of(&full_values(&s));
+                        format!("{} (n={})", fmt_pm(st.mean, st.std), s.len())
+                    } else {
+                        let parts: Vec<(usize, f64, f64)> = s
+                            .iter()
+                            .filter_map(|c| c.horizons.iter().find(|x| &x.horizon == h))
+                            .map(|x| (x.count, x.mean, x.std))
+                            .collect();
+                        let (m, sd) = pooled(&parts);
+                        format!("{} (n={})", fmt_pm(m, sd), s.len())
+                    };
+                    let _ = write!(out, " {txt} |");
+                }
+                out.push('\n');
+            }
+        }
+        out.push_str("\nMedian full-horizon error over trajectories and repetitions:\n\n| budget |");
+        for i in &inits {
+            let _ = write!(out, " {i} |");
+        }
+        out.push_str("\n|---:|");
+        out.push_str(&"---|".repeat(inits.len()));
+        out.push('\n');
+        for &b in &info.episodes {
+            let _ = write!(out, "| {b} |");
+            for i in &inits {
+                let s = sel(i, b);
+                let txt = if s.is_empty() {
+                    "—".into()
+                } else {
+                    sig(Stats::of(&full_values(&s)).median)
+                };
+                let _ = write!(out, " {txt} |");
+            }
+            out.push('\n');
+        }
+        if info.full_loop {
+            out.push_str("\nFinal real-archive coverage (mean over repetitions):\n\n| budget |");
+            for i in &inits {
+                let _ = write!(out, " {i} |");
+            }
+            out.push_str("\n|---:|");
+            out.push_str(&"---|".repeat(inits.len()));
+            out.push('\n');
+            for &b in &info.episodes {
+                let _ = write!(out, "| {b} |");
+                for i in &inits {
+                    let v: Vec<f64> = sel(i, b)
+                        .iter()
+                        .filter_map(|c| c.full_loop.as_ref()?.coverage.last().copied())
+                        .collect();
+                    let st = Stats::of(&v);
+                    let _ = write!(out, " {} |", fmt_pm(st.mean, st.std));
+                }
+                out.push('\n');
+            }
+        }
+        let stem = file_stem(&env, &label);
+        out.push_str("\nPlots: ");
+        let mut names = vec!["descriptors", "actions", "error_along"];
+        if info.full_loop {
+            names.extend(["coverage", "archives"]);
+        }
+        let links: Vec<String> = names
+            .iter()
+            .map(|n| format!("[{n}](plots/{stem}_{n}.png)"))
+            .collect();
+        out.push_str(&links.join(", "));
+        out.push_str("\n\n");
+    }
+    out
+}
+
+fn init_color(info: &SweepInfo, init: &str) -> usize {
+    info.inits.iter().position(|i| i == init).unwrap_or(0)
+}
+
+/// Draws every plot of the report into `dir/plots/`; returns the files.
+pub fn plots(dir: &Path, info: &SweepInfo, cells: &[CellResult]) -> Result<Vec<PathBuf>> {
+    let pd = dir.join("plots");
+    std::fs::create_dir_all(&pd).map_err(|e| Error::io(&pd, e))?;
+    let mut files = vec![];
+    for ((env, label), cs) in groups(cells) {
+        let stem = file_stem(&env, &label);
+        let suffix = if label.is_empty() {
+            String::new()
+        } else {
+            format!(" ({label})")
+        };
+        let inits: Vec<&String> = info
+            .inits
+            .iter()
+            .filter(|i| cs.iter().any(|c| &c.init == *i))
+            .collect();
+        let of = |i: &str| -> Vec<&CellResult> { cs.iter().copied().filter(|c| c.init == i).collect() };
+
+        // Training data on each descriptor dimension (summed over budgets and repetitions).
+        let first = cs[0];
+        let d = first.hist.bd.len();
+        let axes = ["x", "y", "z"];
+        let mut panels = vec![];
+        for k in 0..d {
+            let [lo, hi] = first.hist.bd_bounds[k];
+            let series = inits
+                .iter()
+                .map(|i| {
+                    let mut counts = vec![0.0; first.hist.bins];
+                    for c in of(i).iter() {
+                        for (j, v) in c.hist.bd[k].iter().enumerate() {
+                            if j < counts.len() {
+                                counts[j] += *v as f64;
+                            }
+                        }
+                    }
+                    Series {
+                        name: i.to_string(),
+                        color: init_color(info, i),
+                        points: plots::density(&counts, lo, hi),
+                    }
+                })
+                .collect();
+            panels.push(Panel {
+                title: format!("descriptor {}", axes.get(k).copied().unwrap_or("?")),
+                x_label: "descriptor value".into(),
+                y_label: "density".into(),
+                series,
+                x_range: Some([lo, hi]),
+                y_range: None,
+            });
+        }
+        let p = pd.join(format!("{stem}_descriptors.png"));
+        plots::draw(
+            &p,
+            &format!("{env}{suffix}: training data in descriptor space"),
+            &panels,
+            Style::Lines,
+            3,
+        )?;
+        files.push(p);
+
+        // Actions.
+        let series = inits
+            .iter()
+            .map(|i| {
+                let mut counts = vec![0.0; first.hist.bins];
+                for c in of(i).iter() {
+                    for (j, v) in c.hist.actions.iter().enumerate() {
+                        if j < counts.len() {
+                            counts[j] += *v as f64;
+                        }
+                    }
+                }
+                Series {
+                    name: i.to_string(),
+                    color: init_color(info, i),
+                    points: plots::density(&counts, -1.0, 1.0),
+                }
+            })
+            .collect();
+        let panel = Panel {
+            title: "every action component".into(),
+            x_label: "action".into(),
+            y_label: "density".into(),
+            series,
+            x_range: Some([-1.0, 1.0]),
+            y_range: None,
+        };
+        let p = pd.join(format!("{stem}_actions.png"));
+        plots::draw(
+            &p,
+            &format!("{env}{suffix}: actions of the training data"),
+            &[panel],
+            Style::Lines,
+            1,
+        )?;
+        files.push(p);
+
+        // Error along the trajectory, one panel per budget.
+        let mut panels = vec![];
+        for &b in &info.episodes {
+            let series: Vec<Series> = inits
+                .iter()
+                .filter_map(|i| {
+                    let rows: Vec<&Vec<f64>> = of(i)
+                        .into_iter()
+                        .filter(|c| c.episodes == b)
+                        .map(|c| &c.along)
+                        .collect();
+                    let t = rows.iter().map(|r| r.len()).max()?;
+                    let points = (0..t)
+                        .map(|k| {
+                            let v: Vec<f64> = rows.iter().filter_map(|r| r.get(k).copied()).collect();
+                            (k as f64, v.iter().sum::<f64>() / v.len().max(1) as f64)
+                        })
+                        .collect();
+                    Some(Series {
+                        name: i.to_string(),
+                        color: init_color(info, i),
+                        points,
+                    })
+                })
+                .collect();
+            if !series.is_empty() {
+                panels.push(Panel {
+                    title: format!("{b} episodes"),
+                    x_label: "step".into(),
+                    y_label: "mean error |ŝ_t − s_t|".into(),
+                    series,
+                    x_range: None,
+                    y_range: None,
+                });
+            }
+        }
+        let p = pd.join(format!("{stem}_error_along.png"));
+        plots::draw(
+            &p,
+            &format!("{env}{suffix}: prediction error along the trajectory"),
+            &panels,
+            Style::LogLines,
+            2,
+        )?;
+        files.push(p);
+
+        if info.full_loop {
+            let mut series = vec![];
+            let mut scatter = vec![];
+            for i in &inits {
+                for (n, c) in of(i).iter().enumerate() {
+                    let Some(l) = &c.full_loop else { continue };
+                    series.push(Series {
+                        name: if n == 0 { i.to_string() } else { String::new() },
+                        color: init_color(info, i),
+                        points: l
+                            .real_evaluations
+                            .iter()
+                            .zip(&l.coverage)
+                            .map(|(&e, &v)| (e as f64, v))
+                            .collect(),
+                    });
+                }
+                let pts: Vec<(f64, f64)> = of(i)
+                    .iter()
+                    .filter_map(|c| c.full_loop.as_ref())
+                    .flat_map(|l| {
+                        l.archive_bd
+                            .chunks_exact(l.bd_dim.max(1))
+                            .map(|r| (r[0], r.get(1).copied().unwrap_or(0.0)))
+                            .collect::<Vec<_>>()
+                    })
+                    .collect();
+                scatter.push(Panel {
+                    title: i.to_string(),
+                    x_label: "descriptor x".into(),
+                    y_label: "descriptor y".into(),
+                    series: vec![Series {
+                        name: String::new(),
+                        color: init_color(info, i),
+                        points: pts,
+                    }],
+                    x_range: Some(first.hist.bd_bounds[0]),
+                    y_range: first.hist.bd_bounds.get(1).copied(),
+                });
+            }
+            let p = pd.join(format!("{stem}_coverage.png"));
+            let panel = Panel {
+                title: "every cell".into(),
+                x_label: "real evaluations".into(),
+                y_label: "real-archive coverage".into(),
+                series,
+                x_range: None,
+                y_range: None,
+            };
+            plots::draw(
+                &p,
+                &format!("{env}{suffix}: coverage of the real archive"),
+                &[panel],
+                Style::Lines,
+                1,
+            )?;
+            files.push(p);
+            let p = pd.join(format!("{stem}_archives.png"));
+            plots::draw(
+                &p,
+                &format!("{env}{suffix}: final real archives"),
+                &scatter,
+                Style::Scatter,
+                3,
+            )?;
+            files.push(p);
+        }
+    }
+    Ok(files)
+}
+
+/// Writes `results.csv`, `report.md` and the plots for the sweep in `dir`.
+pub fn report(dir: &Path, with_plots: bool) -> Result<ReportOutcome> {
+    let (info, cells) = load(dir)?;
+    if cells.is_empty() {
+        return Err(Error::bad_file(dir, "no finished cells (cells/*/result.json)"));
+    }
+    let mut files = vec![];
+    for (name, text) in [
+        ("results.csv", results_csv(&info, &cells)),
+        ("report.md", report_md(&info, &cells)),
+    ] {
+        let p = dir.join(name);
+        write_atomic(&p, |w| std::io::Write::write_all(w, text.as_bytes()))?;
+        files.push(p);
+    }
+    if with_plots {
+        files.extend(plots(dir, &info, &cells)?);
+    }
+    Ok(ReportOutcome {
+        cells: cells.len(),
+        expected: info.cells,
+        files,
+    })
+}

@@ -1,0 +1,979 @@
+//! Sweeps (`mbns sweep CONFIG.toml`): a grid of independent, seeded runs comparing initializers.
+//!
+//! A sweep file is a run configuration ([`RunConfig`], the base of every cell) plus a `[sweep]`
+//! table:
+//!
+//! ```toml
+//! seed = 0                      # base seed
+//! [model]
+//! hidden = [500, 500]
+//! [sweep]
+//! envs = ["redundant_arm"]
+//! inits = ["random-actions", "random-policies", "rarph"]
+//! episodes = [5, 10, 15, 20]    # budgets
+//! repetitions = 10              # a count
+//! full_loop = false             # true: the whole `mbns run` loop per cell
+//! bins = 40                     # histogram bins of the stored data summaries
+//! "model.hidden" = [[200, 200], [500, 500]]   # any other config key: a list of values
+//! [sweep.test]
+//! n = 50                        # test trajectories per environment
+//! generations = 100             # NS generations on the real environment
+//! redundant_arm = "mine.npz"    # or: a user's file for an environment
+//! ```
+//!
+//! Cells are the product `envs × inits × episodes × <other keys, in key order> × repetitions`,
+//! numbered in that order (the last varies fastest). A cell's seed is
+//! `derive_seed(seed, fnv1a(coordinates))` where the coordinates are the cell's values written
+//! out (`env=..;init=..;episodes=..;rep=..;key=value..`): adding a value to a list does not
+//! reseed the other cells, but adding a new swept key does (its value joins every cell's
+//! coordinates).
+//!
+//! Each cell gathers its initializer's data with `derive_seed(cell seed, 1)`, trains with
+//! `derive_seed(derive_seed(cell seed, 2), 0)` — the streams `mbns run` uses for its bootstrap,
+//! so a full-loop cell starts from the same model — and measures the study's prediction errors
+//! on the environment's shared test trajectories. Results go to `DIR/cells/<id>/result.json`,
+//! written atomically; a rerun skips cells whose result exists.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::config::{CheckedRunConfig, RunConfig};
+use crate::data::npz::{Array, Npz, write_atomic, write_npz};
+use crate::data::{TestTrajectories, Transitions, trajectory_arrays};
+use crate::env::Env;
+use crate::eval::{ModelClosedLoop, prediction_errors};
+use crate::model::EnsembleModel;
+use crate::ns::EnvEvaluator;
+use crate::policy::{Trajectories, rollout};
+use crate::rng::derive_seed;
+use crate::{Error, Result};
+
+/// Keys of `[sweep]` with a meaning of their own; any other key is a swept config key.
+const OWN_KEYS: [&str; 7] = [
+    "envs",
+    "inits",
+    "episodes",
+    "repetitions",
+    "full_loop",
+    "bins",
+    "test",
+];
+
+/// Keys of `[sweep.test]` that are options; any other key names an environment's file.
+const TEST_KEYS: [&str; 3] = ["n", "generations", "seed"];
+
+/// How the shared test trajectories are made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TestSpec {
+    /// Trajectories per environment, chosen spread over descriptor space from the NS archive.
+    pub n: usize,
+    /// NS generations on the real environment (default: the base config's `ns.generations`).
+    pub generations: usize,
+    /// Seed of the NS run (default: the base seed); the environment's name is mixed in.
+    pub seed: u64,
+    /// User files per environment (rollout or study layout), instead of NS.
+    pub files: BTreeMap<String, PathBuf>,
+}
+
+/// One cell of the grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cell {
+    /// Position in the grid order.
+    pub index: usize,
+    /// Folder name under `cells/`.
+    pub id: String,
+    pub env: String,
+    pub init: String,
+    pub episodes: usize,
+    pub repetition: usize,
+    /// The other swept keys with this cell's value, in key order.
+    pub extras: Vec<(String, toml::Value)>,
+    /// The cell's run seed.
+    pub seed: u64,
+}
+
+/// A parsed, validated sweep.
+#[derive(Debug, Clone)]
+pub struct Sweep {
+    /// The run configuration without `[sweep]`.
+    pub base: toml::Table,
+    /// The base seed (`seed` of the base).
+    pub seed: u64,
+    pub envs: Vec<String>,
+    pub inits: Vec<String>,
+    pub episodes: Vec<usize>,
+    pub repetitions: usize,
+    /// Other swept keys (dotted paths) and their values, in key order.
+    pub extras: Vec<(String, Vec<toml::Value>)>,
+    /// Run the whole model-based NS loop in each cell.
+    pub full_loop: bool,
+    /// Histogram bins of the data summaries stored per cell.
+    pub bins: usize,
+    pub test: TestSpec,
+    /// Every cell, in index order.
+    pub cells: Vec<Cell>,
+}
+
+/// Inline TOML of a value, as used in coordinates and CSV columns (`[200, 200]`, `"mean"`, `3`).
+pub fn value_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        other => {
+            let mut t = toml::Table::new();
+            t.insert("v".into(), other.clone());
+            let s = toml::to_string(&t).unwrap_or_default();
+            s.trim().strip_prefix("v = ").unwrap_or(s.trim()).to_string()
+        }
+    }
+}
+
+fn slug(s: &str) -> String {
+    let mut out = String::new();
+    for ch in s.chars() {
+        if ch.is_ascii_alphanumeric() || ch == '-' || ch == '.' {
+            out.push(ch);
+        } else if !out.ends_with('_') {
+            out.push('_');
+        }
+    }
+    out.trim_matches('_').to_string()
+}
+
+/// FNV-1a, 64 bits: a stable hash of a string (the cell coordinates).
+pub fn fnv1a(s: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in s.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+fn set_dotted(t: &mut toml::Table, key: &str, v: toml::Value) -> std::result::Result<(), String> {
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut cur = t;
+    for p in &parts[..parts.len() - 1] {
+        let e = cur
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = e.as_table_mut().ok_or_else(|| format!("'{p}' is not a table"))?;
+    }
+    cur.insert(parts[parts.len() - 1].to_string(), v);
+    Ok(())
+}
+
+/// Flattens nested tables of `[sweep]` (an unquoted `model.hidden = ...`) into dotted keys.
+fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
+    for (k, v) in t {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(sub) => flatten(&key, sub, out),
+            other => out.push((key, other.clone())),
+        }
+    }
+}
+
+fn strings(what: &str, v: &toml::Value) -> Result<Vec<String>> {
+    let arr = v
+        .as_array()
+        .ok_or_else(|| Error::invalid(what, "must be a list of names"))?;
+    let out: Option<Vec<String>> = arr.iter().map(|x| x.as_str().map(str::to_string)).collect();
+    let out = out.ok_or_else(|| Error::invalid(what, "must be a list of names"))?;
+    if out.is_empty() {
+        return Err(Error::invalid(what, "must not be empty"));
+    }
+    Ok(out)
+}
+
+fn count(what: &str, v: &toml::Value) -> Result<usize> {
+    match v.as_integer() {
+        Some(i) if i >= 1 => Ok(i as usize),
+        _ => Err(Error::invalid(what, "must be an integer of at least 1")),
+    }
+}
+
+impl Sweep {
+    /// Reads and validates a sweep file; errors name the key. Relative test files are resolved
+    /// against the file's folder.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        Self::from_toml(&text, dir).map_err(|e| match e {
+            Error::Invalid { what, msg } => Error::bad_file(path, format!("{what}: {msg}")),
+            other => other,
+        })
+    }
+
+    /// Parses and validates sweep TOML text; relative test paths are resolved against `dir`.
+    pub fn from_toml(text: &str, dir: &Path) -> Result<Self> {
+        let mut base: toml::Table =
+            toml::from_str(text).map_err(|e| Error::invalid("sweep file", e.message()))?;
+        let sw = match base.remove("sweep") {
+            Some(toml::Value::Table(t)) => t,
+            Some(_) => return Err(Error::invalid("sweep", "must be a table")),
+            None => {
+                return Err(Error::invalid(
+                    "sweep",
+                    "missing: a sweep file needs a [sweep] table",
+                ));
+            }
+        };
+        // The base must be a valid run configuration by itself.
+        let base_cfg: RunConfig = toml::Value::Table(base.clone())
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::invalid("base configuration", e.message()))?;
+        let seed = base_cfg.seed;
+
+        let get = |k: &str| sw.get(k);
+        let envs = match get("envs") {
+            Some(v) => strings("sweep.envs", v)?,
+            None => vec![base_cfg.env.name.clone()],
+        };
+        let inits = match get("inits") {
+            Some(v) => strings("sweep.inits", v)?,
+            None => vec![base_cfg.init.method.clone()],
+        };
+        let episodes = match get("episodes") {
+            Some(v) => {
+                let arr = v
+                    .as_array()
+                    .ok_or_else(|| Error::invalid("sweep.episodes", "must be a list of budgets"))?;
+                let e: Option<Vec<usize>> = arr
+                    .iter()
+                    .map(|x| x.as_integer().filter(|&i| i >= 1).map(|i| i as usize))
+                    .collect();
+                let e = e.ok_or_else(|| {
+                    Error::invalid("sweep.episodes", "every budget must be an integer of at least 1")
+                })?;
+                if e.is_empty() {
+                    return Err(Error::invalid("sweep.episodes", "must not be empty"));
+                }
+                e
+            }
+            None => vec![base_cfg.init.episodes],
+        };
+        for (what, list) in [("sweep.envs", &envs), ("sweep.inits", &inits)] {
+            let set: BTreeSet<&String> = list.iter().collect();
+            if set.len() != list.len() {
+                return Err(Error::invalid(what, "lists a value twice"));
+            }
+        }
+        let repetitions = get("repetitions").map_or(Ok(1), |v| count("sweep.repetitions", v))?;
+        let full_loop = match get("full_loop") {
+            None => false,
+            Some(v) => v
+                .as_bool()
+                .ok_or_else(|| Error::invalid("sweep.full_loop", "must be true or false"))?,
+        };
+        let bins = get("bins").map_or(Ok(40), |v| count("sweep.bins", v))?;
+
+        // Test trajectories.
+        let mut test = TestSpec {
+            n: 50,
+            generations: base_cfg.ns.generations,
+            seed,
+            files: BTreeMap::new(),
+        };
+        if let Some(t) = get("test") {
+            let t = t
+                .as_table()
+                .ok_or_else(|| Error::invalid("sweep.test", "must be a table"))?;
+            for (k, v) in t {
+                let what = format!("sweep.test.{k}");
+                match k.as_str() {
+                    "n" => test.n = count(&what, v)?,
+                    "generations" => test.generations = count(&what, v)?,
+                    "seed" => {
+                        test.seed = v
+                            .as_integer()
+                            .filter(|&i| i >= 0)
+                            .ok_or_else(|| Error::invalid(&what, "must be a non-negative integer"))?
+                            as u64
+                    }
+                    env if envs.iter().any(|e| e == env) => {
+                        let p = v
+                            .as_str()
+                            .ok_or_else(|| Error::invalid(&what, "must be a file path"))?;
+                        let p = dir.join(p);
+                        if !p.is_file() {
+                            return Err(Error::invalid(&what, format!("{}: no such file", p.display())));
+                        }
+                        test.files.insert(env.to_string(), p);
+                    }
+                    _ => {
+                        return Err(Error::invalid(
+                            &what,
+                            format!(
+                                "unknown key: expected {} or an environment of sweep.envs",
+                                TEST_KEYS.join(", ")
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+
+        // Other swept keys.
+        let mut rest = toml::Table::new();
+        for (k, v) in &sw {
+            if !OWN_KEYS.contains(&k.as_str()) {
+                rest.insert(k.clone(), v.clone());
+            }
+        }
+        let mut flat = vec![];
+        flatten("", &rest, &mut flat);
+        let mut extras = vec![];
+        for (k, v) in flat {
+            let what = format!("sweep.\"{k}\"");
+            if !k.contains('.') && k != "seed" {
+                return Err(Error::invalid(
+                    &what,
+                    format!(
+                        "unknown key: expected {} or a dotted config key such as \"model.hidden\"",
+                        OWN_KEYS.join(", ")
+                    ),
+                ));
+            }
+            if ["seed", "env.name", "init.method", "init.episodes"].contains(&k.as_str()) {
+                return Err(Error::invalid(
+                    &what,
+                    "is set by the sweep itself (envs, inits, episodes, repetitions)",
+                ));
+            }
+            let vals = match v {
+                toml::Value::Array(a) if !a.is_empty() => a,
+                _ => return Err(Error::invalid(&what, "must be a non-empty list of values")),
+            };
+            for (i, val) in vals.iter().enumerate() {
+                let mut t = base.clone();
+                set_dotted(&mut t, &k, val.clone()).map_err(|m| Error::invalid(&what, m))?;
+                let cfg: RunConfig = toml::Value::Table(t)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| Error::invalid(format!("{what}[{i}]"), e.message()))?;
+                cfg.check()
+                    .map_err(|e| Error::invalid(format!("{what}[{i}]"), e.to_string()))?;
+            }
+            extras.push((k, vals));
+        }
+
+        let mut sweep = Sweep {
+            base,
+            seed,
+            envs,
+            inits,
+            episodes,
+            repetitions,
+            extras,
+            full_loop,
+            bins,
+            test,
+            cells: vec![],
+        };
+        sweep.cells = sweep.enumerate();
+        // Every cell's configuration must check (a budget against loop.real_budget, an env
+        // against a horizon, ...): the first failure names the swept key.
+        let mut seen = BTreeSet::new();
+        for c in &sweep.cells {
+            let key = (
+                c.env.clone(),
+                c.init.clone(),
+                c.episodes,
+                format!("{:?}", c.extras),
+            );
+            if seen.insert(key) {
+                sweep.cell_config(c)?;
+            }
+        }
+        Ok(sweep)
+    }
+
+    fn enumerate(&self) -> Vec<Cell> {
+        // Cartesian product of the extras.
+        let mut combos: Vec<Vec<(String, toml::Value)>> = vec![vec![]];
+        for (k, vals) in &self.extras {
+            let mut next = vec![];
+            for c in &combos {
+                for v in vals {
+                    let mut c = c.clone();
+                    c.push((k.clone(), v.clone()));
+                    next.push(c);
+                }
+            }
+            combos = next;
+        }
+        let mut cells = vec![];
+        for env in &self.envs {
+            for init in &self.inits {
+                for &ep in &self.episodes {
+                    for combo in &combos {
+                        for rep in 0..self.repetitions {
+                            let mut coord = format!("env={env};init={init};episodes={ep};rep={rep}");
+                            let mut id = format!("{}-{}-e{ep}", slug(env), slug(init));
+                            for (k, v) in combo {
+                                coord.push_str(&format!(";{k}={}", value_text(v)));
+                                id.push_str(&format!("-{}", slug(&format!("{k}={}", value_text(v)))));
+                            }
+                            id.push_str(&format!("-r{rep}"));
+                            cells.push(Cell {
+                                index: cells.len(),
+                                id,
+                                env: env.clone(),
+                                init: init.clone(),
+                                episodes: ep,
+                                repetition: rep,
+                                extras: combo.clone(),
+                                seed: derive_seed(self.seed, fnv1a(&coord)),
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        cells
+    }
+
+    /// The checked run configuration of a cell (the base with the cell's values and seed).
+    pub fn cell_config(&self, c: &Cell) -> Result<CheckedRunConfig> {
+        let mut t = self.base.clone();
+        let what = || format!("cell {} ({})", c.index, c.id);
+        let mut set =
+            |k: &str, v: toml::Value| set_dotted(&mut t, k, v).map_err(|m| Error::invalid(what(), m));
+        set("env.name", toml::Value::String(c.env.clone()))?;
+        set("init.method", toml::Value::String(c.init.clone()))?;
+        set("init.episodes", toml::Value::Integer(c.episodes as i64))?;
+        for (k, v) in &c.extras {
+            set(k, v.clone())?;
+        }
+        let mut cfg: RunConfig = toml::Value::Table(t)
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::invalid(what(), e.message()))?;
+        cfg.seed = c.seed;
+        cfg.check().map_err(|e| {
+            let m = e.to_string();
+            let key = if m.starts_with("env.name") {
+                "sweep.envs"
+            } else if m.starts_with("init.method") {
+                "sweep.inits"
+            } else if m.starts_with("init.episodes") || m.starts_with("loop.real_budget") {
+                "sweep.episodes"
+            } else {
+                "sweep"
+            };
+            Error::invalid(key, format!("{m} (cell {})", c.id))
+        })
+    }
+
+    /// The swept keys beyond env/init/episodes/repetition, in column order.
+    pub fn extra_keys(&self) -> Vec<String> {
+        self.extras.iter().map(|(k, _)| k.clone()).collect()
+    }
+}
+
+/// `--shard I/N`: only cells with `index % N == I`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let bad = || Error::invalid("--shard", format!("'{s}': expected I/N with 0 <= I < N"));
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let (index, count): (usize, usize) = (
+            i.trim().parse().map_err(|_| bad())?,
+            n.trim().parse().map_err(|_| bad())?,
+        );
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+/// `null` in JSON for a non-finite float, back to NaN.
+mod nullable {
+    use serde::{Deserialize, Deserializer, Serializer};
+    pub fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if x.is_finite() {
+            s.serialize_f64(*x)
+        } else {
+            s.serialize_none()
+        }
+    }
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+}
+
+/// [`nullable`] for vectors.
+mod nullable_vec {
+    use serde::{Deserialize, Deserializer, Serializer};
+    pub fn serialize<S: Serializer>(x: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(x.iter().map(|v| v.is_finite().then_some(*v)))
+    }
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        Ok(Vec::<Option<f64>>::deserialize(d)?
+            .into_iter()
+            .map(|v| v.unwrap_or(f64::NAN))
+            .collect())
+    }
+}
+
+/// A cell's prediction error at one horizon.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HorizonResult {
+    /// `"1"`, `"20"`, `"full"`.
+    pub horizon: String,
+    #[serde(with = "nullable")]
+    pub mean: f64,
+    #[serde(with = "nullable")]
+    pub std: f64,
+    #[serde(with = "nullable")]
+    pub median: f64,
+    /// Pooled values (dimensions × start times × trajectories; trajectories for `full`).
+    pub count: usize,
+}
+
+/// Histograms of a cell's training data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DataHistograms {
+    /// Bins per histogram.
+    pub bins: usize,
+    /// Descriptor bounds (the range of each descriptor histogram).
+    pub bd_bounds: Vec<[f64; 2]>,
+    /// Per descriptor dimension, counts of every gathered state's descriptor.
+    pub bd: Vec<Vec<u64>>,
+    /// States whose descriptor falls outside the bounds (or is not finite).
+    pub bd_outside: u64,
+    /// Counts of every executed action component over `[-1, 1]`, all dimensions pooled.
+    pub actions: Vec<u64>,
+}
+
+/// What a full-loop cell adds: the real archive's growth and its final descriptors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LoopResult {
+    /// Real evaluations after each iteration (the initial episodes included).
+    pub real_evaluations: Vec<usize>,
+    /// Real-archive coverage after each iteration.
+    pub coverage: Vec<f64>,
+    pub bd_dim: usize,
+    /// Final real archive descriptors, `n × bd_dim`.
+    #[serde(with = "nullable_vec")]
+    pub archive_bd: Vec<f64>,
+}
+
+/// `cells/<id>/result.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellResult {
+    pub index: usize,
+    pub id: String,
+    pub seed: u64,
+    pub env: String,
+    pub init: String,
+    pub episodes: usize,
+    pub repetition: usize,
+    /// Other swept keys and this cell's value as inline TOML.
+    pub extras: Vec<(String, String)>,
+    /// Transitions in the initial data.
+    pub transitions: usize,
+    pub train_epochs: usize,
+    #[serde(with = "nullable")]
+    pub train_holdout_loss: f64,
+    /// Test trajectories the errors are measured on.
+    pub test_trajectories: usize,
+    pub horizons: Vec<HorizonResult>,
+    /// Full-horizon error of each test trajectory.
+    #[serde(with = "nullable_vec")]
+    pub full_per_trajectory: Vec<f64>,
+    /// Mean error along the full-horizon rollout, `t = 0..=T`.
+    #[serde(with = "nullable_vec")]
+    pub along: Vec<f64>,
+    pub hist: DataHistograms,
+    pub full_loop: Option<LoopResult>,
+    /// Wall-clock seconds of the cell (not part of results.csv).
+    pub seconds: f64,
+}
+
+/// The grid description written to `DIR/sweep.json` (identical for every shard).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepInfo {
+    pub cells: usize,
+    pub envs: Vec<String>,
+    pub inits: Vec<String>,
+    pub episodes: Vec<usize>,
+    pub repetitions: usize,
+    /// Other swept keys, in column order.
+    pub extra_keys: Vec<String>,
+    pub full_loop: bool,
+}
+
+/// Progress of a sweep, for the CLI's bar. Called from worker threads.
+pub trait SweepProgress: Sync {
+    /// Cells about to run, and cells of the shard already finished.
+    fn begin(&self, pending: usize, finished: usize);
+    /// Free-form status (test trajectories being made).
+    fn message(&self, msg: &str);
+    /// A cell finished.
+    fn cell(&self, r: &CellResult);
+}
+
+/// A [`SweepProgress`] that ignores everything.
+pub struct QuietSweep;
+
+impl SweepProgress for QuietSweep {
+    fn begin(&self, _: usize, _: usize) {}
+    fn message(&self, _: &str) {}
+    fn cell(&self, _: &CellResult) {}
+}
+
+/// What a sweep call did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepOutcome {
+    /// Cells of the shard.
+    pub selected: usize,
+    /// Of those, finished before this call.
+    pub skipped: usize,
+    /// Run by this call.
+    pub ran: usize,
+}
+
+/// The result file of a cell.
+pub fn result_path(dir: &Path, cell_id: &str) -> PathBuf {
+    dir.join("cells").join(cell_id).join("result.json")
+}
+
+/// Reads a cell result; `None` if absent or unreadable (the cell is run again).
+pub fn read_result(path: &Path) -> Option<CellResult> {
+    let text = std::fs::read_to_string(path).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<()> {
+    let js = serde_json::to_string_pretty(v).map_err(|e| Error::invalid("json", e.to_string()))?;
+    write_atomic(path, |w| std::io::Write::write_all(w, js.as_bytes()))
+}
+
+/// Picks `n` of the `bd` rows (`m × d`) spread over descriptor space: farthest-point sampling
+/// in coordinates scaled to the bounds, from row 0, ties to the lower index. Sorted indices.
+pub fn farthest_points(bd: &[f64], d: usize, bounds: &[[f64; 2]], n: usize) -> Vec<usize> {
+    let m = bd.len() / d.max(1);
+    if m == 0 || n == 0 {
+        return vec![];
+    }
+    let scaled: Vec<f64> = bd
+        .chunks_exact(d)
+        .flat_map(|r| {
+            r.iter().zip(bounds).map(|(x, [lo, hi])| {
+                let v = (x - lo) / (hi - lo);
+                if v.is_finite() { v } else { 0.0 }
+            })
+        })
+        .collect();
+    let dist = |a: usize, b: usize| -> f64 {
+        (0..d)
+            .map(|k| (scaled[a * d + k] - scaled[b * d + k]).powi(2))
+            .sum()
+    };
+    let mut chosen = vec![0usize];
+    let mut near: Vec<f64> = (0..m).map(|i| dist(i, 0)).collect();
+    while chosen.len() < n.min(m) {
+        let mut best = usize::MAX;
+        for i in 0..m {
+            if near[i] > 0.0 && (best == usize::MAX || near[i] > near[best]) {
+                best = i;
+            }
+        }
+        if best == usize::MAX {
+            break; // every remaining row duplicates a chosen one
+        }
+        chosen.push(best);
+        for i in 0..m {
+            near[i] = near[i].min(dist(i, best));
+        }
+    }
+    chosen.sort_unstable();
+    chosen
+}
+
+/// Makes the test trajectories of `env`: NS on the real environment, then `n` archive members
+/// spread over descriptor space, re-run on the real environment (rollout layout).
+pub fn make_test_trajectories(sw: &Sweep, env_name: &str) -> Result<Trajectories> {
+    let env = crate::env::make(env_name)?;
+    let env = env.as_ref();
+    let mut t = sw.base.clone();
+    set_dotted(&mut t, "env.name", toml::Value::String(env_name.into()))
+        .map_err(|m| Error::invalid("env", m))?;
+    let cfg: RunConfig = toml::Value::Table(t)
+        .try_into()
+        .map_err(|e: toml::de::Error| Error::invalid("base configuration", e.message()))?;
+    let mut ns = cfg.ns.clone();
+    ns.generations = sw.test.generations;
+    ns.check(env.bd_dim())?;
+    let seed = derive_seed(sw.test.seed, fnv1a(&format!("test:{env_name}")));
+    let res = crate::ns::run(env, &mut EnvEvaluator::new(env), &ns, seed, &mut |_| {})?;
+    let archive = res.archive.trajectories();
+    let rows = farthest_points(&archive.bd, env.bd_dim(), env.bd_bounds(), sw.test.n);
+    let p = archive.n_params;
+    let params: Vec<f64> = rows
+        .iter()
+        .flat_map(|&r| archive.params[r * p..(r + 1) * p].iter().copied())
+        .collect();
+    Ok(rollout(env, &params))
+}
+
+/// The test trajectories of `env` for the sweep in `dir`: the user's file, else
+/// `DIR/test/<env>.npz`, made (atomically) if missing.
+pub fn test_set(
+    sw: &Sweep,
+    dir: &Path,
+    env_name: &str,
+    progress: &dyn SweepProgress,
+) -> Result<TestTrajectories> {
+    if let Some(p) = sw.test.files.get(env_name) {
+        return TestTrajectories::read(p);
+    }
+    let path = dir.join("test").join(format!("{env_name}.npz"));
+    if !path.is_file() {
+        progress.message(&format!(
+            "test trajectories for {env_name}: NS on the real environment, {} generations",
+            sw.test.generations
+        ));
+        let tr = make_test_trajectories(sw, env_name)?;
+        let mut arrays = trajectory_arrays(&tr);
+        arrays.push(("env", Array::string(env_name)));
+        write_npz(&path, &arrays)?;
+    }
+    TestTrajectories::read(&path)
+}
+
+fn histograms(env: &dyn Env, tr: &Trajectories, bins: usize) -> DataHistograms {
+    let d = env.bd_dim();
+    let bounds = env.bd_bounds().to_vec();
+    let mut bd_h = vec![vec![0u64; bins]; d];
+    let mut outside = 0;
+    let mut act_h = vec![0u64; bins];
+    let bin = |x: f64, lo: f64, hi: f64| -> Option<usize> {
+        if !(x.is_finite() && x >= lo && x <= hi) {
+            return None;
+        }
+        Some((((x - lo) / (hi - lo) * bins as f64) as usize).min(bins - 1))
+    };
+    let mut bd = vec![0.0; d];
+    for i in 0..tr.n {
+        let st = tr.states_of(i);
+        for s in st.chunks_exact(tr.obs_dim).take(tr.lengths[i] + 1) {
+            env.descriptor(s, &mut bd);
+            let b: Option<Vec<usize>> = bd
+                .iter()
+                .zip(&bounds)
+                .map(|(&x, &[lo, hi])| bin(x, lo, hi))
+                .collect();
+            match b {
+                Some(b) => b.iter().enumerate().for_each(|(k, &j)| bd_h[k][j] += 1),
+                None => outside += 1,
+            }
+        }
+        for &a in &tr.actions_of(i)[..tr.lengths[i] * tr.act_dim] {
+            if let Some(j) = bin(a, -1.0, 1.0) {
+                act_h[j] += 1;
+            }
+        }
+    }
+    DataHistograms {
+        bins,
+        bd_bounds: bounds,
+        bd: bd_h,
+        bd_outside: outside,
+        actions: act_h,
+    }
+}
+
+fn read_loop(run_dir: &Path, env: &dyn Env) -> Result<LoopResult> {
+    let mp = run_dir.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&mp).map_err(|e| Error::io(&mp, e))?;
+    let mut real_evaluations = vec![];
+    let mut coverage = vec![];
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let m: super::IterationMetrics =
+            serde_json::from_str(line).map_err(|e| Error::bad_file(&mp, e.to_string()))?;
+        real_evaluations.push(m.real_evaluations);
+        coverage.push(m.real_archive_coverage);
+    }
+    let (_, bd) = Npz::read(run_dir.join("archive.npz"))?.floats("bd")?;
+    Ok(LoopResult {
+        real_evaluations,
+        coverage,
+        bd_dim: env.bd_dim(),
+        archive_bd: bd,
+    })
+}
+
+/// Runs one cell into `dir/cells/<id>/` and returns its result (not yet written).
+pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) -> Result<CellResult> {
+    let t0 = Instant::now();
+    let cfg = sw.cell_config(cell)?;
+    let c = &cfg.cfg;
+    let env = crate::env::make(&c.env.name)?;
+    let env = env.as_ref();
+    let init = crate::init::make(&c.init.method, &c.init.options)?;
+    // The streams of `experiment::run`'s bootstrap.
+    let tr = init.gather(env, c.init.episodes, derive_seed(c.seed, 1))?;
+    let hist = histograms(env, &tr, sw.bins);
+    let mut data = Transitions::new(env.obs_dim(), env.act_dim());
+    data.extend_from(&tr);
+    let (model, full_loop) = if sw.full_loop {
+        let rd = dir.join("cells").join(&cell.id).join("run");
+        super::run(&cfg, &rd, true, &mut super::Silent)?;
+        let model = EnsembleModel::load(rd.join("model.mbns"))?;
+        (model, Some(read_loop(&rd, env)?))
+    } else {
+        let seed = derive_seed(derive_seed(c.seed, 2), 0);
+        (
+            crate::model::train(&data, env.name(), &cfg.train, seed, None, &mut |_| {})?,
+            None,
+        )
+    };
+    let cl = ModelClosedLoop::new(&model, c.loop_.propagation, derive_seed(c.seed, 5));
+    let pe = prediction_errors(&cl, test, &c.eval.horizons)?;
+    let s = &model.summary;
+    Ok(CellResult {
+        index: cell.index,
+        id: cell.id.clone(),
+        seed: cell.seed,
+        env: cell.env.clone(),
+        init: cell.init.clone(),
+        episodes: cell.episodes,
+        repetition: cell.repetition,
+        extras: cell
+            .extras
+            .iter()
+            .map(|(k, v)| (k.clone(), value_text(v)))
+            .collect(),
+        transitions: data.len(),
+        train_epochs: s.epochs,
+        train_holdout_loss: s.holdout_loss,
+        test_trajectories: test.n,
+        horizons: pe
+            .horizons
+            .iter()
+            .map(|h| HorizonResult {
+                horizon: h.horizon.clone(),
+                mean: h.stats.mean,
+                std: h.stats.std,
+                median: h.stats.median,
+                count: h.stats.count,
+            })
+            .collect(),
+        full_per_trajectory: pe.full_per_trajectory,
+        along: pe.along,
+        hist,
+        full_loop,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// The grid description of `sw`.
+pub fn info(sw: &Sweep) -> SweepInfo {
+    SweepInfo {
+        cells: sw.cells.len(),
+        envs: sw.envs.clone(),
+        inits: sw.inits.clone(),
+        episodes: sw.episodes.clone(),
+        repetitions: sw.repetitions,
+        extra_keys: sw.extra_keys(),
+        full_loop: sw.full_loop,
+    }
+}
+
+/// Runs the cells of `shard` (all without) that have no result yet, in parallel, into `dir`.
+///
+/// Creates `dir/sweep.json`, the shared test trajectories the cells need, and
+/// `dir/cells/<id>/result.json` per finished cell. A failing cell does not stop the others; the
+/// first error is returned at the end.
+pub fn run(
+    sw: &Sweep,
+    dir: &Path,
+    shard: Option<Shard>,
+    progress: &dyn SweepProgress,
+) -> Result<SweepOutcome> {
+    for sub in ["cells", "test"] {
+        let p = dir.join(sub);
+        std::fs::create_dir_all(&p).map_err(|e| Error::io(&p, e))?;
+    }
+    write_json(&dir.join("sweep.json"), &info(sw))?;
+    let selected: Vec<&Cell> = sw
+        .cells
+        .iter()
+        .filter(|c| shard.is_none_or(|s| c.index % s.count == s.index))
+        .collect();
+    let pending: Vec<&Cell> = selected
+        .iter()
+        .copied()
+        .filter(|c| {
+            read_result(&result_path(dir, &c.id)).is_none_or(|r| r.index != c.index || r.seed != c.seed)
+        })
+        .collect();
+    let skipped = selected.len() - pending.len();
+    let mut tests = BTreeMap::new();
+    for c in &pending {
+        if !tests.contains_key(&c.env) {
+            tests.insert(c.env.clone(), test_set(sw, dir, &c.env, progress)?);
+        }
+    }
+    progress.begin(pending.len(), skipped);
+    let errors: Vec<Error> = pending
+        .par_iter()
+        .with_max_len(1)
+        .filter_map(|c| {
+            let r = (|| {
+                let r = run_cell(sw, c, dir, &tests[&c.env])?;
+                let p = result_path(dir, &c.id);
+                let folder = p.parent().unwrap_or(dir);
+                std::fs::create_dir_all(folder).map_err(|e| Error::io(folder, e))?;
+                write_json(&p, &r)?;
+                progress.cell(&r);
+                Ok::<_, Error>(())
+            })();
+            r.err()
+                .map(|e| Error::invalid(format!("cell {} ({})", c.index, c.id), e.to_string()))
+        })
+        .collect();
+    if let Some(e) = errors.into_iter().next() {
+        return Err(e);
+    }
+    Ok(SweepOutcome {
+        selected: selected.len(),
+        skipped,
+        ran: pending.len(),
+    })
+}
+
+/// Writes a Slurm array script for `shards` shards of the sweep `config` into `out`.
+pub fn slurm_script(config: &Path, out_dir: &Path, shards: usize) -> String {
+    let cfg = config.display();
+    let out = out_dir.display();
+    format!(
+        "#!/bin/bash\n\
+         #SBATCH --job-name=mbns-sweep\n\
+         #SBATCH --array=0-{last}\n\
+         #SBATCH --cpus-per-task=2\n\
+         #SBATCH --time=24:00:00\n\
+         #SBATCH --output={out}/slurm-%A_%a.out\n\
+         # Each array task runs every {shards}-th cell; finished cells are skipped on resubmission.\n\
+         set -euo pipefail\n\
+         export RAYON_NUM_THREADS=${{SLURM_CPUS_PER_TASK:-2}}\n\
+         mbns sweep '{cfg}' --out '{out}' --shard \"${{SLURM_ARRAY_TASK_ID}}/{shards}\" --quiet\n\
+         # When every task has finished: mbns report '{out}'\n",
+        last = shards - 1,
+    )
+}
