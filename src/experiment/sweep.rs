@@ -600,8 +600,15 @@ pub struct CellResult {
     pub along: Vec<f64>,
     pub hist: DataHistograms,
     pub full_loop: Option<LoopResult>,
-    /// Wall-clock seconds of the cell (not part of results.csv).
+    /// Wall-clock seconds of the cell (not part of results.csv), and of its phases: gathering,
+    /// training (the whole loop with `full_loop`), prediction errors.
     pub seconds: f64,
+    #[serde(default)]
+    pub gather_seconds: f64,
+    #[serde(default)]
+    pub train_seconds: f64,
+    #[serde(default)]
+    pub eval_seconds: f64,
 }
 
 /// The grid description written to `DIR/sweep.json` (identical for every shard).
@@ -697,8 +704,8 @@ pub fn farthest_points(bd: &[f64], d: usize, bounds: &[[f64; 2]], n: usize) -> V
             break; // every remaining row duplicates a chosen one
         }
         chosen.push(best);
-        for i in 0..m {
-            near[i] = near[i].min(dist(i, best));
+        for (i, v) in near.iter_mut().enumerate() {
+            *v = v.min(dist(i, best));
         }
     }
     chosen.sort_unstable();
@@ -831,6 +838,7 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) ->
     let hist = histograms(env, &tr, sw.bins);
     let mut data = Transitions::new(env.obs_dim(), env.act_dim());
     data.extend_from(&tr);
+    let gather_seconds = t0.elapsed().as_secs_f64();
     let (model, full_loop) = if sw.full_loop {
         let rd = dir.join("cells").join(&cell.id).join("run");
         super::run(&cfg, &rd, true, &mut super::Silent)?;
@@ -843,8 +851,10 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) ->
             None,
         )
     };
+    let train_seconds = t0.elapsed().as_secs_f64() - gather_seconds;
     let cl = ModelClosedLoop::new(&model, c.loop_.propagation, derive_seed(c.seed, 5));
     let pe = prediction_errors(&cl, test, &c.eval.horizons)?;
+    let eval_seconds = t0.elapsed().as_secs_f64() - gather_seconds - train_seconds;
     let s = &model.summary;
     Ok(CellResult {
         index: cell.index,
@@ -879,6 +889,9 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) ->
         hist,
         full_loop,
         seconds: t0.elapsed().as_secs_f64(),
+        gather_seconds,
+        train_seconds,
+        eval_seconds,
     })
 }
 
@@ -976,4 +989,76 @@ pub fn slurm_script(config: &Path, out_dir: &Path, shards: usize) -> String {
          # When every task has finished: mbns report '{out}'\n",
         last = shards - 1,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BASE: &str =
+        "seed = 4\n[sweep]\nenvs = [\"redundant_arm\"]\ninits = [\"random-actions\", \"rarph\"]\n";
+
+    fn sweep(extra: &str) -> Sweep {
+        Sweep::from_toml(&format!("{BASE}{extra}"), Path::new(".")).unwrap()
+    }
+
+    #[test]
+    fn adding_a_value_keeps_the_other_cells_seeds() {
+        let a = sweep("episodes = [5, 10]\nrepetitions = 2\n");
+        let b = sweep("episodes = [5, 10, 15]\nrepetitions = 3\n");
+        assert_eq!(a.cells.len(), 8);
+        assert_eq!(b.cells.len(), 18);
+        let seeds: BTreeMap<&str, u64> = b.cells.iter().map(|c| (c.id.as_str(), c.seed)).collect();
+        for c in &a.cells {
+            assert_eq!(seeds[c.id.as_str()], c.seed, "{}", c.id);
+        }
+        let all: BTreeSet<u64> = b.cells.iter().map(|c| c.seed).collect();
+        assert_eq!(all.len(), b.cells.len(), "distinct seeds");
+        // Order: env, init, episodes, extras, repetition (fastest).
+        assert_eq!(a.cells[1].id, "redundant_arm-random-actions-e5-r1");
+        assert_eq!(a.cells[2].id, "redundant_arm-random-actions-e10-r0");
+    }
+
+    #[test]
+    fn extra_keys_nested_or_quoted_are_the_same() {
+        let q = sweep("\"model.members\" = [2, 3]\n");
+        let n = sweep("model.members = [2, 3]\n");
+        assert_eq!(q.extra_keys(), vec!["model.members".to_string()]);
+        assert_eq!(q.cells, n.cells);
+        assert_eq!(
+            q.cells[1].id,
+            "redundant_arm-random-actions-e10-model.members_3-r0"
+        );
+        let cfg = q.cell_config(&q.cells[1]).unwrap();
+        assert_eq!(cfg.cfg.model.members, 3);
+        assert_eq!(cfg.cfg.seed, q.cells[1].seed);
+        assert_eq!(cfg.cfg.init.method, "random-actions");
+    }
+
+    #[test]
+    fn farthest_points_spread_and_are_deterministic() {
+        // A dense cluster near 0 and three far corners: the corners are picked first.
+        let mut bd = vec![];
+        for i in 0..20 {
+            bd.extend([0.01 * i as f64, 0.0]);
+        }
+        bd.extend([1.0, 1.0, 0.0, 1.0, 1.0, 0.0]);
+        let b = [[0.0, 1.0], [0.0, 1.0]];
+        let p = farthest_points(&bd, 2, &b, 4);
+        assert_eq!(p, vec![0, 20, 21, 22]);
+        assert_eq!(farthest_points(&bd, 2, &b, 100).len(), 23);
+        assert_eq!(
+            farthest_points(&[0.5, 0.5, 0.5, 0.5], 2, &b, 5),
+            vec![0],
+            "duplicates once"
+        );
+    }
+
+    #[test]
+    fn shard_parsing() {
+        assert_eq!("1/3".parse::<Shard>().unwrap(), Shard { index: 1, count: 3 });
+        for bad in ["3/3", "x/2", "1", "0/0", "-1/2"] {
+            assert!(bad.parse::<Shard>().is_err(), "{bad}");
+        }
+    }
 }

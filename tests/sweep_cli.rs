@@ -1,0 +1,312 @@
+//! `mbns sweep` and `mbns report` end to end: sharding, resume, plots, bad configs, full loop.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const GRID: &str = r#"
+seed = 7
+[model]
+members = 2
+hidden = [16, 16]
+max_epochs = 4
+[ns]
+mu = 8
+lambda = 16
+generations = 2
+k = 4
+[sweep]
+envs = ["redundant_arm"]
+inits = ["random-actions", "rarph"]
+episodes = [2, 3]
+repetitions = 2
+"model.hidden" = [[16, 16], [24, 24]]
+[sweep.test]
+n = 6
+generations = 3
+"#;
+
+fn mbns(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mbns"))
+        .args(args)
+        .output()
+        .expect("runs mbns")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn ok(o: &Output) {
+    assert!(
+        o.status.success(),
+        "exit {:?}\nstdout: {}\nstderr: {}",
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+fn write_cfg(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn sweep_and_report(cfg: &Path, out: &Path, extra: &[&str]) -> String {
+    let mut args = vec!["sweep", s(cfg), "--out", s(out), "--quiet"];
+    args.extend_from_slice(extra);
+    ok(&mbns(&args));
+    ok(&mbns(&["report", s(out), "--quiet"]));
+    std::fs::read_to_string(out.join("results.csv")).unwrap()
+}
+
+/// Decodes a PNG and checks its size and that it is not a single colour.
+fn check_png(p: &Path) {
+    let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(p).unwrap()));
+    let mut r = dec.read_info().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let mut buf = vec![0; r.output_buffer_size()];
+    let info = r.next_frame(&mut buf).unwrap();
+    assert!(
+        info.width >= 400 && info.height >= 300,
+        "{}: {}x{}",
+        p.display(),
+        info.width,
+        info.height
+    );
+    let px = info.color_type.samples();
+    let data = &buf[..info.buffer_size()];
+    let first = &data[..px];
+    let differing = data.chunks_exact(px).filter(|c| c != &first).count();
+    let total = data.len() / px;
+    assert!(
+        differing > total / 100,
+        "{}: only {differing} of {total} pixels differ from the background",
+        p.display()
+    );
+    // Several colours: the series, not just black text on white.
+    let colours: std::collections::BTreeSet<&[u8]> = data.chunks_exact(px).collect();
+    assert!(colours.len() > 8, "{}: {} colours", p.display(), colours.len());
+}
+
+#[test]
+fn shards_resume_user_test_set_and_plots_agree() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let cfg = write_cfg(t, "grid.toml", GRID);
+
+    // Unsharded.
+    let a = t.join("a");
+    let csv_a = sweep_and_report(&cfg, &a, &[]);
+    let lines: Vec<&str> = csv_a.lines().collect();
+    assert_eq!(lines.len(), 1 + 16 * 3, "16 cells × 3 horizons:\n{csv_a}");
+    assert!(lines[0].starts_with("index,cell,env,init,episodes,repetition,model.hidden,seed,"));
+    assert!(csv_a.contains(",\"[16, 16]\","), "{}", lines[1]);
+    for h in [",1,", ",20,", ",full,"] {
+        assert!(csv_a.contains(h));
+    }
+    let md = std::fs::read_to_string(a.join("report.md")).unwrap();
+    assert!(md.contains("## redundant_arm (model.hidden = [16, 16])"), "{md}");
+    assert!(
+        md.contains("| budget | horizon | random-actions | rarph |"),
+        "{md}"
+    );
+    assert!(md.contains("(n=2)"), "{md}");
+    assert!(md.contains("Median full-horizon error"), "{md}");
+    let plots: Vec<PathBuf> = std::fs::read_dir(a.join("plots"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(plots.len(), 6, "{plots:?}");
+    for p in &plots {
+        check_png(p);
+    }
+
+    // Three shards run concurrently into one folder.
+    let b = t.join("b");
+    let kids: Vec<_> = (0..3)
+        .map(|i| {
+            Command::new(env!("CARGO_BIN_EXE_mbns"))
+                .args([
+                    "sweep",
+                    s(&cfg),
+                    "--out",
+                    s(&b),
+                    "--quiet",
+                    "--shard",
+                    &format!("{i}/3"),
+                ])
+                .output()
+        })
+        .collect();
+    for k in kids {
+        ok(&k.unwrap());
+    }
+    ok(&mbns(&["report", s(&b), "--quiet", "--no-plots"]));
+    assert_eq!(std::fs::read_to_string(b.join("results.csv")).unwrap(), csv_a);
+    let test_a = std::fs::read(a.join("test/redundant_arm.npz")).unwrap();
+    assert_eq!(std::fs::read(b.join("test/redundant_arm.npz")).unwrap(), test_a);
+
+    // Interrupted: some results missing, one corrupt; the rerun redoes exactly those.
+    let cells: Vec<PathBuf> = {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(b.join("cells"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(cells.len(), 16);
+    for c in cells.iter().step_by(3) {
+        std::fs::remove_file(c.join("result.json")).unwrap();
+    }
+    std::fs::write(cells[1].join("result.json"), "{\"index\": 1, \"trunc").unwrap();
+    let kept = cells[2].join("result.json");
+    let before = std::fs::metadata(&kept).unwrap().modified().unwrap();
+    std::fs::remove_file(b.join("results.csv")).unwrap();
+    let csv_b = sweep_and_report(&cfg, &b, &[]);
+    assert_eq!(csv_b, csv_a);
+    assert_eq!(
+        std::fs::metadata(&kept).unwrap().modified().unwrap(),
+        before,
+        "finished cells are skipped"
+    );
+
+    // A user's test file per environment instead of NS.
+    let own = t.join("own.npz");
+    std::fs::copy(a.join("test/redundant_arm.npz"), &own).unwrap();
+    let cfg_own = write_cfg(
+        t,
+        "own.toml",
+        &GRID.replace(
+            "[sweep.test]\nn = 6\ngenerations = 3",
+            "[sweep.test]\nredundant_arm = \"own.npz\"",
+        ),
+    );
+    let c = t.join("c");
+    assert_eq!(sweep_and_report(&cfg_own, &c, &[]), csv_a);
+    assert!(!c.join("test/redundant_arm.npz").exists());
+}
+
+#[test]
+fn bad_sweep_configs_exit_2_and_create_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let cases: [(&str, &str, &str); 8] = [
+        ("repetitions = 2", "repetition = 2", "sweep.\"repetition\""),
+        (
+            "\"model.hidden\" = [[16, 16], [24, 24]]",
+            "\"model.hiden\" = [[16]]",
+            "model.hiden",
+        ),
+        (
+            "\"model.hidden\" = [[16, 16], [24, 24]]",
+            "\"model.hidden\" = [[0]]",
+            "sweep.\"model.hidden\"[0]",
+        ),
+        (
+            "inits = [\"random-actions\", \"rarph\"]",
+            "inits = [\"random-acts\"]",
+            "sweep.inits",
+        ),
+        ("episodes = [2, 3]", "episodes = [0, 3]", "sweep.episodes"),
+        ("envs = [\"redundant_arm\"]", "envs = [\"arm\"]", "sweep.envs"),
+        (
+            "generations = 3\n",
+            "generations = 3\nbogus = 1\n",
+            "sweep.test.bogus",
+        ),
+        (
+            "repetitions = 2",
+            "repetitions = 2\n\"init.episodes\" = [3]",
+            "init.episodes",
+        ),
+    ];
+    for (i, (from, to, key)) in cases.iter().enumerate() {
+        assert!(GRID.contains(from), "{from}");
+        let cfg = write_cfg(t, &format!("bad{i}.toml"), &GRID.replace(from, to));
+        let out = t.join(format!("out{i}"));
+        let o = mbns(&["sweep", s(&cfg), "--out", s(&out), "--quiet"]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "case {i}: {err}");
+        assert!(err.contains(key), "case {i}: '{key}' not in: {err}");
+        assert!(!out.exists(), "case {i}: created {}", out.display());
+    }
+    let no_sweep = write_cfg(t, "nosweep.toml", "seed = 1\n");
+    let o = mbns(&["sweep", s(&no_sweep), "--out", s(&t.join("x")), "--quiet"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("[sweep]"));
+    let cfg = write_cfg(t, "good.toml", GRID);
+    for bad in ["3/3", "1", "a/2", "0/0"] {
+        let o = mbns(&["sweep", s(&cfg), "--out", s(&t.join("y")), "--shard", bad]);
+        assert_eq!(o.status.code(), Some(2), "--shard {bad}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--shard"));
+        assert!(!t.join("y").exists());
+    }
+    let o = mbns(&["report", s(&t.join("missing"))]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn emit_slurm_writes_an_array_script() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = write_cfg(tmp.path(), "grid.toml", GRID);
+    let out = tmp.path().join("s");
+    ok(&mbns(&["sweep", s(&cfg), "--out", s(&out), "--emit-slurm", "4"]));
+    let script = std::fs::read_to_string(out.join("sweep.sbatch")).unwrap();
+    assert!(script.starts_with("#!/bin/bash"));
+    assert!(script.contains("#SBATCH --array=0-3"), "{script}");
+    assert!(
+        script.contains("--shard \"${SLURM_ARRAY_TASK_ID}/4\""),
+        "{script}"
+    );
+    assert!(script.contains("mbns report"), "{script}");
+    assert!(!out.join("cells").exists(), "emitting runs nothing");
+}
+
+#[test]
+fn full_loop_sweep_reports_coverage_and_archives() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let text = r#"
+seed = 2
+[model]
+members = 2
+hidden = [16, 16]
+max_epochs = 3
+[ns]
+mu = 8
+lambda = 16
+generations = 2
+k = 4
+[loop]
+iterations = 1
+transfer = "most-novel"
+n_transfer = 4
+[sweep]
+envs = ["redundant_arm_no_walls"]
+inits = ["random-actions", "random-policies"]
+episodes = [2]
+repetitions = 2
+full_loop = true
+[sweep.test]
+n = 5
+generations = 2
+"#;
+    let cfg = write_cfg(t, "loop.toml", text);
+    let out = t.join("l");
+    let csv = sweep_and_report(&cfg, &out, &[]);
+    assert_eq!(csv.lines().count(), 1 + 4 * 3);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("Final real-archive coverage"), "{md}");
+    for name in ["coverage", "archives", "descriptors", "actions", "error_along"] {
+        check_png(&out.join(format!("plots/redundant_arm_no_walls_{name}.png")));
+    }
+    let r: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("cells/redundant_arm_no_walls-random-actions-e2-r0/result.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let l = &r["full_loop"];
+    assert_eq!(l["real_evaluations"].as_array().unwrap().len(), 2, "{l}");
+    assert!(!l["archive_bd"].as_array().unwrap().is_empty());
+}
