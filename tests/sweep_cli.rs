@@ -171,6 +171,29 @@ fn shards_resume_user_test_set_and_plots_agree() {
         "finished cells are skipped"
     );
 
+    // A budget added to the list: the finished cells are kept (same seeds), only new ones run.
+    let grown = write_cfg(
+        t,
+        "grown.toml",
+        &GRID.replace("episodes = [2, 3]", "episodes = [2, 3, 4]"),
+    );
+    let csv_g = sweep_and_report(&grown, &b, &[]);
+    assert_eq!(csv_g.lines().count(), 1 + 24 * 3);
+    assert_eq!(std::fs::metadata(&kept).unwrap().modified().unwrap(), before);
+    let strip = |csv: &str, drop: &str| -> Vec<String> {
+        csv.lines()
+            .filter(|l| !l.contains(drop))
+            .map(|l| l.split_once(',').unwrap().1.to_string())
+            .collect()
+    };
+    assert_eq!(
+        strip(&csv_g, "-e4-"),
+        strip(&csv_a, "-e4-"),
+        "old cells unchanged but their index"
+    );
+    // Back to the original grid: the extra cells are left out of the report.
+    assert_eq!(sweep_and_report(&cfg, &b, &[]), csv_a);
+
     // A user's test file per environment instead of NS.
     let own = t.join("own.npz");
     std::fs::copy(a.join("test/redundant_arm.npz"), &own).unwrap();

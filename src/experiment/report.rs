@@ -40,17 +40,16 @@ pub fn load(dir: &Path) -> Result<(SweepInfo, Vec<CellResult>)> {
     let ip = dir.join("sweep.json");
     let text = std::fs::read_to_string(&ip).map_err(|e| Error::io(&ip, e))?;
     let info: SweepInfo = serde_json::from_str(&text).map_err(|e| Error::bad_file(&ip, e.to_string()))?;
-    let cd = dir.join("cells");
-    let mut cells = vec![];
-    if let Ok(rd) = std::fs::read_dir(&cd) {
-        for e in rd.flatten() {
-            if let Some(r) = read_result(&e.path().join("result.json")) {
-                cells.push(r);
-            }
-        }
-    }
-    cells.sort_by_key(|c| c.index);
-    cells.dedup_by_key(|c| c.index);
+    let cells = info
+        .cell_ids
+        .iter()
+        .enumerate()
+        .filter_map(|(i, id)| {
+            let mut r = read_result(&dir.join("cells").join(id).join("result.json"))?;
+            r.index = i;
+            Some(r)
+        })
+        .collect();
     Ok((info, cells))
 }
 

@@ -622,6 +622,9 @@ pub struct SweepInfo {
     /// Other swept keys, in column order.
     pub extra_keys: Vec<String>,
     pub full_loop: bool,
+    /// Every cell's id, in index order: `report` keeps only these (a folder may hold results of
+    /// values since removed from the lists).
+    pub cell_ids: Vec<String>,
 }
 
 /// Progress of a sweep, for the CLI's bar. Called from worker threads.
@@ -905,6 +908,7 @@ pub fn info(sw: &Sweep) -> SweepInfo {
         repetitions: sw.repetitions,
         extra_keys: sw.extra_keys(),
         full_loop: sw.full_loop,
+        cell_ids: sw.cells.iter().map(|c| c.id.clone()).collect(),
     }
 }
 
