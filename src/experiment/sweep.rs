@@ -86,9 +86,13 @@ pub struct Cell {
     pub index: usize,
     /// Folder name under `cells/`.
     pub id: String,
+    /// Environment name.
     pub env: String,
+    /// Initializer name.
     pub init: String,
+    /// Budget: episodes of initial data.
     pub episodes: usize,
+    /// Repetition, `0..repetitions`.
     pub repetition: usize,
     /// The other swept keys with this cell's value, in key order.
     pub extras: Vec<(String, toml::Value)>,
@@ -103,9 +107,13 @@ pub struct Sweep {
     pub base: toml::Table,
     /// The base seed (`seed` of the base).
     pub seed: u64,
+    /// `sweep.envs` (default: the base's `env.name`).
     pub envs: Vec<String>,
+    /// `sweep.inits` (default: the base's `init.method`).
     pub inits: Vec<String>,
+    /// `sweep.episodes`, the budgets (default: the base's `init.episodes`).
     pub episodes: Vec<usize>,
+    /// `sweep.repetitions` (default 1).
     pub repetitions: usize,
     /// Other swept keys (dotted paths) and their values, in key order.
     pub extras: Vec<(String, Vec<toml::Value>)>,
@@ -480,7 +488,9 @@ impl Sweep {
 /// `--shard I/N`: only cells with `index % N == I`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Shard {
+    /// `I`, in `0..N`.
     pub index: usize,
+    /// `N`, at least 1.
     pub count: usize,
 }
 
