@@ -90,12 +90,14 @@ fn range(vals: impl Iterator<Item = f64>, log: bool) -> [f64; 2] {
     [lo - pad, hi + pad]
 }
 
-/// Draws `panels` side by side (`cols` per row) into a PNG at `path`, `w × h` pixels per panel.
+/// Draws `panels` side by side (`cols` per row) into a PNG at `path` (520 × 400 pixels per
+/// panel, a lone panel 800 wide), written beside it and renamed into place.
 pub fn draw(path: &Path, title: &str, panels: &[Panel], style: Style, cols: usize) -> Result<()> {
     register_font();
     let cols = cols.clamp(1, panels.len().max(1));
     let rows = panels.len().div_ceil(cols).max(1);
-    let (pw, ph) = (520u32, 400u32);
+    // A lone panel is wider, so the figure title fits.
+    let (pw, ph) = (if panels.len() == 1 { 800u32 } else { 520 }, 400u32);
     let size = (pw * cols as u32, ph * rows as u32 + 40);
     // Written beside the target and renamed (the backend picks the format from the extension).
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("plot.png");
