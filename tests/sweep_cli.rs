@@ -333,3 +333,45 @@ generations = 2
     assert_eq!(l["real_evaluations"].as_array().unwrap().len(), 2, "{l}");
     assert!(!l["archive_bd"].as_array().unwrap().is_empty());
 }
+
+#[test]
+fn killed_sweep_resumes_to_the_same_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    // Slower cells (more epochs), so the kill lands mid-sweep.
+    let text = GRID
+        .replace("max_epochs = 4", "max_epochs = 40")
+        .replace("\"model.hidden\" = [[16, 16], [24, 24]]\n", "");
+    let cfg = write_cfg(t, "kill.toml", &text);
+    let whole = t.join("whole");
+    let csv = sweep_and_report(&cfg, &whole, &[]);
+
+    let out = t.join("killed");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_mbns"))
+        .args(["sweep", s(&cfg), "--out", s(&out), "--quiet"])
+        .spawn()
+        .unwrap();
+    let count = || {
+        std::fs::read_dir(out.join("cells"))
+            .map(|rd| {
+                rd.flatten()
+                    .filter(|e| e.path().join("result.json").exists())
+                    .count()
+            })
+            .unwrap_or(0)
+    };
+    let t0 = std::time::Instant::now();
+    while count() < 2 && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let _ = child.kill();
+    child.wait().unwrap();
+    let done = count();
+    eprintln!("killed after {done} of 8 cells");
+    assert!(done >= 2, "{done} cells finished before the kill");
+    assert_eq!(
+        sweep_and_report(&cfg, &out, &[]),
+        csv,
+        "killed after {done} of 8 cells"
+    );
+}
