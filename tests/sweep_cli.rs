@@ -208,6 +208,27 @@ fn shards_resume_user_test_set_and_plots_agree() {
     let c = t.join("c");
     assert_eq!(sweep_and_report(&cfg_own, &c, &[]), csv_a);
     assert!(!c.join("test/redundant_arm.npz").exists());
+    // A file of another environment is refused before any cell runs.
+    let bic = t.join("bic.npz");
+    let o = mbns(&[
+        "rollout",
+        "--env",
+        "ball_in_cup",
+        "--params",
+        "experiments/ball_in_cup_policies.npy",
+        "--out",
+        s(&bic),
+    ]);
+    ok(&o);
+    std::fs::copy(&bic, &own).unwrap();
+    let d = t.join("d");
+    let o = mbns(&["sweep", s(&cfg_own), "--out", s(&d), "--quiet"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("needs 22-D states"),
+        "{o:?}"
+    );
+    assert_eq!(std::fs::read_dir(d.join("cells")).unwrap().count(), 0);
 }
 
 #[test]

@@ -760,7 +760,22 @@ pub fn test_set(
     progress: &dyn SweepProgress,
 ) -> Result<TestTrajectories> {
     if let Some(p) = sw.test.files.get(env_name) {
-        return TestTrajectories::read(p);
+        let t = TestTrajectories::read(p)?;
+        let env = crate::env::make(env_name)?;
+        let np = crate::policy::Controller::new(env.obs_dim(), env.act_dim()).n_params();
+        if t.obs_dim != env.obs_dim() || t.n_params != np || t.n == 0 {
+            return Err(Error::bad_file(
+                p,
+                format!(
+                    "{} trajectories of {}-D states with {} parameters; {env_name} needs {}-D states and {np}",
+                    t.n,
+                    t.obs_dim,
+                    t.n_params,
+                    env.obs_dim()
+                ),
+            ));
+        }
+        return Ok(t);
     }
     let path = dir.join("test").join(format!("{env_name}.npz"));
     if !path.is_file() {
