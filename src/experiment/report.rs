@@ -8,8 +8,8 @@
 //!   budget × horizon, columns initializers, `mean ± std` pooled over every value of every
 //!   repetition (exact, from each cell's count, mean and std; for the full horizon, from the
 //!   per-trajectory errors), then the full-horizon medians.
-//! - `plots/`: per group, `*_descriptors.png` (training-data histograms per descriptor dimension,
-//!   one line per initializer, the study's Fig. 3), `*_actions.png`, `*_error_along.png` (mean
+//! - `plots/`: per group, `*_descriptors.png` (training-data histograms per budget and descriptor
+//!   dimension, one line per initializer, the study's Fig. 3), `*_actions.png`, `*_error_along.png` (mean
 //!   prediction error along the trajectory, one panel per budget), and for full-loop sweeps
 //!   `*_coverage.png` (real-archive coverage vs real evaluations) and `*_archives.png` (final
 //!   archive descriptors).
@@ -350,39 +350,45 @@ pub fn plots(dir: &Path, info: &SweepInfo, cells: &[CellResult]) -> Result<Vec<P
             .collect();
         let of = |i: &str| -> Vec<&CellResult> { cs.iter().copied().filter(|c| c.init == i).collect() };
 
-        // Training data on each descriptor dimension (summed over budgets and repetitions).
+        // Training data on each descriptor dimension: one row of panels per budget, summed over
+        // repetitions.
         let first = cs[0];
         let d = first.hist.bd.len();
         let axes = ["x", "y", "z"];
         let mut panels = vec![];
-        for k in 0..d {
-            let [lo, hi] = first.hist.bd_bounds[k];
-            let series = inits
-                .iter()
-                .map(|i| {
-                    let mut counts = vec![0.0; first.hist.bins];
-                    for c in of(i).iter() {
-                        for (j, v) in c.hist.bd[k].iter().enumerate() {
-                            if j < counts.len() {
-                                counts[j] += *v as f64;
+        for &b in &info.episodes {
+            if !cs.iter().any(|c| c.episodes == b) {
+                continue;
+            }
+            for k in 0..d {
+                let [lo, hi] = first.hist.bd_bounds[k];
+                let series = inits
+                    .iter()
+                    .map(|i| {
+                        let mut counts = vec![0.0; first.hist.bins];
+                        for c in of(i).iter().filter(|c| c.episodes == b) {
+                            for (j, v) in c.hist.bd[k].iter().enumerate() {
+                                if j < counts.len() {
+                                    counts[j] += *v as f64;
+                                }
                             }
                         }
-                    }
-                    Series {
-                        name: i.to_string(),
-                        color: init_color(info, i),
-                        points: plots::density(&counts, lo, hi),
-                    }
-                })
-                .collect();
-            panels.push(Panel {
-                title: format!("descriptor {}", axes.get(k).copied().unwrap_or("?")),
-                x_label: "descriptor value".into(),
-                y_label: "density".into(),
-                series,
-                x_range: Some([lo, hi]),
-                y_range: None,
-            });
+                        Series {
+                            name: i.to_string(),
+                            color: init_color(info, i),
+                            points: plots::density(&counts, lo, hi),
+                        }
+                    })
+                    .collect();
+                panels.push(Panel {
+                    title: format!("{b} episodes: descriptor {}", axes.get(k).copied().unwrap_or("?")),
+                    x_label: "descriptor value".into(),
+                    y_label: "density".into(),
+                    series,
+                    x_range: Some([lo, hi]),
+                    y_range: None,
+                });
+            }
         }
         let p = pd.join(format!("{stem}_descriptors.png"));
         plots::draw(
@@ -390,7 +396,7 @@ pub fn plots(dir: &Path, info: &SweepInfo, cells: &[CellResult]) -> Result<Vec<P
             &format!("{env}{suffix}: training data in descriptor space"),
             &panels,
             Style::Lines,
-            3,
+            d,
         )?;
         files.push(p);
 
