@@ -171,6 +171,29 @@ fn shards_resume_user_test_set_and_plots_agree() {
         "finished cells are skipped"
     );
 
+    // A budget added to the list: the finished cells are kept (same seeds), only new ones run.
+    let grown = write_cfg(
+        t,
+        "grown.toml",
+        &GRID.replace("episodes = [2, 3]", "episodes = [2, 3, 4]"),
+    );
+    let csv_g = sweep_and_report(&grown, &b, &[]);
+    assert_eq!(csv_g.lines().count(), 1 + 24 * 3);
+    assert_eq!(std::fs::metadata(&kept).unwrap().modified().unwrap(), before);
+    let strip = |csv: &str, drop: &str| -> Vec<String> {
+        csv.lines()
+            .filter(|l| !l.contains(drop))
+            .map(|l| l.split_once(',').unwrap().1.to_string())
+            .collect()
+    };
+    assert_eq!(
+        strip(&csv_g, "-e4-"),
+        strip(&csv_a, "-e4-"),
+        "old cells unchanged but their index"
+    );
+    // Back to the original grid: the extra cells are left out of the report.
+    assert_eq!(sweep_and_report(&cfg, &b, &[]), csv_a);
+
     // A user's test file per environment instead of NS.
     let own = t.join("own.npz");
     std::fs::copy(a.join("test/redundant_arm.npz"), &own).unwrap();
@@ -185,6 +208,27 @@ fn shards_resume_user_test_set_and_plots_agree() {
     let c = t.join("c");
     assert_eq!(sweep_and_report(&cfg_own, &c, &[]), csv_a);
     assert!(!c.join("test/redundant_arm.npz").exists());
+    // A file of another environment is refused before any cell runs.
+    let bic = t.join("bic.npz");
+    let o = mbns(&[
+        "rollout",
+        "--env",
+        "ball_in_cup",
+        "--params",
+        "experiments/ball_in_cup_policies.npy",
+        "--out",
+        s(&bic),
+    ]);
+    ok(&o);
+    std::fs::copy(&bic, &own).unwrap();
+    let d = t.join("d");
+    let o = mbns(&["sweep", s(&cfg_own), "--out", s(&d), "--quiet"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("needs 22-D states"),
+        "{o:?}"
+    );
+    assert_eq!(std::fs::read_dir(d.join("cells")).unwrap().count(), 0);
 }
 
 #[test]
@@ -309,4 +353,46 @@ generations = 2
     let l = &r["full_loop"];
     assert_eq!(l["real_evaluations"].as_array().unwrap().len(), 2, "{l}");
     assert!(!l["archive_bd"].as_array().unwrap().is_empty());
+}
+
+#[test]
+fn killed_sweep_resumes_to_the_same_results() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    // Slower cells (more epochs), so the kill lands mid-sweep.
+    let text = GRID
+        .replace("max_epochs = 4", "max_epochs = 40")
+        .replace("\"model.hidden\" = [[16, 16], [24, 24]]\n", "");
+    let cfg = write_cfg(t, "kill.toml", &text);
+    let whole = t.join("whole");
+    let csv = sweep_and_report(&cfg, &whole, &[]);
+
+    let out = t.join("killed");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_mbns"))
+        .args(["sweep", s(&cfg), "--out", s(&out), "--quiet"])
+        .spawn()
+        .unwrap();
+    let count = || {
+        std::fs::read_dir(out.join("cells"))
+            .map(|rd| {
+                rd.flatten()
+                    .filter(|e| e.path().join("result.json").exists())
+                    .count()
+            })
+            .unwrap_or(0)
+    };
+    let t0 = std::time::Instant::now();
+    while count() < 2 && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let _ = child.kill();
+    child.wait().unwrap();
+    let done = count();
+    eprintln!("killed after {done} of 8 cells");
+    assert!(done >= 2, "{done} cells finished before the kill");
+    assert_eq!(
+        sweep_and_report(&cfg, &out, &[]),
+        csv,
+        "killed after {done} of 8 cells"
+    );
 }

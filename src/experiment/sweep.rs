@@ -86,9 +86,13 @@ pub struct Cell {
     pub index: usize,
     /// Folder name under `cells/`.
     pub id: String,
+    /// Environment name.
     pub env: String,
+    /// Initializer name.
     pub init: String,
+    /// Budget: episodes of initial data.
     pub episodes: usize,
+    /// Repetition, `0..repetitions`.
     pub repetition: usize,
     /// The other swept keys with this cell's value, in key order.
     pub extras: Vec<(String, toml::Value)>,
@@ -103,9 +107,13 @@ pub struct Sweep {
     pub base: toml::Table,
     /// The base seed (`seed` of the base).
     pub seed: u64,
+    /// `sweep.envs` (default: the base's `env.name`).
     pub envs: Vec<String>,
+    /// `sweep.inits` (default: the base's `init.method`).
     pub inits: Vec<String>,
+    /// `sweep.episodes`, the budgets (default: the base's `init.episodes`).
     pub episodes: Vec<usize>,
+    /// `sweep.repetitions` (default 1).
     pub repetitions: usize,
     /// Other swept keys (dotted paths) and their values, in key order.
     pub extras: Vec<(String, Vec<toml::Value>)>,
@@ -480,7 +488,9 @@ impl Sweep {
 /// `--shard I/N`: only cells with `index % N == I`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Shard {
+    /// `I`, in `0..N`.
     pub index: usize,
+    /// `N`, at least 1.
     pub count: usize,
 }
 
@@ -622,6 +632,9 @@ pub struct SweepInfo {
     /// Other swept keys, in column order.
     pub extra_keys: Vec<String>,
     pub full_loop: bool,
+    /// Every cell's id, in index order: `report` keeps only these (a folder may hold results of
+    /// values since removed from the lists).
+    pub cell_ids: Vec<String>,
 }
 
 /// Progress of a sweep, for the CLI's bar. Called from worker threads.
@@ -747,7 +760,22 @@ pub fn test_set(
     progress: &dyn SweepProgress,
 ) -> Result<TestTrajectories> {
     if let Some(p) = sw.test.files.get(env_name) {
-        return TestTrajectories::read(p);
+        let t = TestTrajectories::read(p)?;
+        let env = crate::env::make(env_name)?;
+        let np = crate::policy::Controller::new(env.obs_dim(), env.act_dim()).n_params();
+        if t.obs_dim != env.obs_dim() || t.n_params != np || t.n == 0 {
+            return Err(Error::bad_file(
+                p,
+                format!(
+                    "{} trajectories of {}-D states with {} parameters; {env_name} needs {}-D states and {np}",
+                    t.n,
+                    t.obs_dim,
+                    t.n_params,
+                    env.obs_dim()
+                ),
+            ));
+        }
+        return Ok(t);
     }
     let path = dir.join("test").join(format!("{env_name}.npz"));
     if !path.is_file() {
@@ -905,6 +933,7 @@ pub fn info(sw: &Sweep) -> SweepInfo {
         repetitions: sw.repetitions,
         extra_keys: sw.extra_keys(),
         full_loop: sw.full_loop,
+        cell_ids: sw.cells.iter().map(|c| c.id.clone()).collect(),
     }
 }
 
