@@ -3,9 +3,10 @@
 //! ensemble disagreement.
 //!
 //! States and actions are f64 in physical units; the network runs in f32 on normalised values.
-//! Rows are processed in fixed-size chunks, each with its own workspace, one rayon task per
-//! chunk and single-threaded matmuls; chunking does not depend on the thread count, so results
-//! are identical for any number of threads.
+//! Each member is one rayon task that runs all rows (in fixed chunks of [`CHUNK`] rows,
+//! single-threaded matmuls) into its own buffer; the members' outputs are then combined in member
+//! order. Neither the chunking nor the order depends on the thread count, so results are
+//! identical for any number of threads, and a row's result does not depend on the other rows.
 //!
 //! Modes ([`Propagation`]), for each particle (row) and step:
 //! - `mean`: the average over members of each member's predicted mean (the study's choice);
@@ -30,9 +31,13 @@ use crate::policy::Controller;
 use crate::rng::{Rng, task_rng};
 use crate::{Error, Result};
 
-/// Rows per chunk: 100 rows run the 500×500 layer ~10% faster than 50 (faer, AVX-512), and 200
-/// controllers (the study's offspring batch) split evenly over 2 cores.
-pub const CHUNK: usize = 100;
+/// Rows per matmul: the members run in parallel (one rayon task each), every member over all rows
+/// in chunks of `CHUNK`, so the study's 200 particles are one 200-row matmul per layer and member
+/// (faer, AVX-512: ~10% faster than 100 rows). Chunk boundaries depend on the row index only.
+pub const CHUNK: usize = 256;
+
+/// Rows per controller task.
+const CTRL_ROWS: usize = 32;
 
 /// How the next state is predicted from the members.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -79,15 +84,18 @@ impl std::str::FromStr for Propagation {
     }
 }
 
-/// Buffers for predicting up to `cap` rows. Allocated once per chunk.
+/// One member's buffers: a forward workspace for one chunk and its output on every row.
+struct MemberSlot {
+    mw: MemberWork,
+    /// `cap × obs` (mean mode: the mean head without its bias) or `cap × out_dim` (other modes).
+    out: Vec<f32>,
+}
+
+/// Buffers for predicting up to `cap` rows. Allocated once.
 pub(crate) struct ChunkWork {
     cap: usize,
     x: Vec<f32>,
-    mw: MemberWork,
-    /// `cap × obs`: sum over members of the normalised means (mean mode).
-    acc: Vec<f32>,
-    /// `members × cap × out_dim`: every member's full output (other modes).
-    out_all: Vec<f32>,
+    slots: Vec<MemberSlot>,
     /// Sum over members of the output biases of the mean head.
     bias_sum: Vec<f32>,
 }
@@ -107,9 +115,12 @@ impl ChunkWork {
         Self {
             cap,
             x: vec![0.0; cap * arch.in_dim],
-            mw: MemberWork::new(arch, cap),
-            acc: vec![0.0; cap * o],
-            out_all: vec![0.0; arch.members * cap * arch.out_dim],
+            slots: (0..arch.members)
+                .map(|_| MemberSlot {
+                    mw: MemberWork::new(arch, cap.min(CHUNK)),
+                    out: vec![0.0; cap * arch.out_dim],
+                })
+                .collect(),
             bias_sum,
         }
     }
@@ -125,14 +136,41 @@ impl ChunkWork {
         }
     }
 
-    /// Every member's full output into `out_all`.
-    fn all_members(&mut self, model: &EnsembleModel, n: usize) {
-        let out = model.net.arch.out_dim;
-        for m in 0..model.members() {
-            forward_member(&model.net.layout, model.net.member(m), &self.x, n, &mut self.mw);
-            let dst = &mut self.out_all[m * self.cap * out..][..n * out];
-            dst.copy_from_slice(&self.mw.out[..n * out]);
-        }
+    /// Every member on the `n` rows of `x`, one rayon task per member: the mean head without
+    /// bias into `out (n × obs)` if `mean_only`, else the full output into `out (n × out_dim)`.
+    fn members(&mut self, model: &EnsembleModel, n: usize, mean_only: bool) {
+        let layout = &model.net.layout;
+        let last = *layout.last().expect("at least one layer");
+        let (o, in_dim, out) = (model.obs_dim, model.net.arch.in_dim, last.fan_out);
+        let x = &self.x;
+        self.slots.par_iter_mut().enumerate().for_each(|(m, slot)| {
+            let p = model.net.member(m);
+            for r0 in (0..n).step_by(CHUNK) {
+                let k = (n - r0).min(CHUNK);
+                let xc = &x[r0 * in_dim..(r0 + k) * in_dim];
+                if mean_only {
+                    forward_hidden(layout, p, xc, k, &mut slot.mw);
+                    let h: &[f32] = if layout.len() > 1 {
+                        &slot.mw.acts[layout.len() - 2]
+                    } else {
+                        xc
+                    };
+                    let w = view(&p[last.w..last.b], last.fan_in, last.fan_out).subcols(0, o);
+                    matmul(
+                        view_mut(&mut slot.out[r0 * o..], k, o),
+                        Accum::Replace,
+                        view(h, k, last.fan_in),
+                        w,
+                        1.0f32,
+                        Par::Seq,
+                    );
+                    zeroupper();
+                } else {
+                    forward_member(layout, p, xc, k, &mut slot.mw);
+                    slot.out[r0 * out..(r0 + k) * out].copy_from_slice(&slot.mw.out[..k * out]);
+                }
+            }
+        });
     }
 
     /// Next states of `n` rows. `picks[i]` is the member of row `i` (ts1, tsinf, sample) and
@@ -152,45 +190,29 @@ impl ChunkWork {
         let n = obs.len() / o;
         assert!(n <= self.cap);
         self.load_inputs(model, obs, act, n);
-        let layout = &model.net.layout;
-        let last = *layout.last().expect("at least one layer");
         let members = model.members();
         match mode {
             Propagation::Mean => {
-                // Only the mean head of the last layer: sum of members' H_m W_m[:, :obs].
-                for m in 0..members {
-                    let p = model.net.member(m);
-                    forward_hidden(layout, p, &self.x, n, &mut self.mw);
-                    let h: &[f32] = if layout.len() > 1 {
-                        &self.mw.acts[layout.len() - 2]
-                    } else {
-                        &self.x
-                    };
-                    let w = view(&p[last.w..last.b], last.fan_in, last.fan_out).subcols(0, o);
-                    matmul(
-                        view_mut(&mut self.acc, n, o),
-                        if m == 0 { Accum::Replace } else { Accum::Add },
-                        view(h, n, last.fan_in),
-                        w,
-                        1.0f32,
-                        Par::Seq,
-                    );
-                    zeroupper();
-                }
+                self.members(model, n, true);
                 let inv = 1.0 / members as f32;
                 for r in 0..n {
                     for j in 0..o {
-                        let mu = (self.acc[r * o + j] + self.bias_sum[j]) * inv;
+                        // Members summed in order, then the summed bias.
+                        let mut acc = self.slots[0].out[r * o + j];
+                        for slot in &self.slots[1..] {
+                            acc += slot.out[r * o + j];
+                        }
+                        let mu = (acc + self.bias_sum[j]) * inv;
                         next[r * o + j] = obs[r * o + j] + model.norm.delta(j, mu);
                     }
                 }
             }
             Propagation::Ts1 | Propagation::Tsinf | Propagation::Sample => {
-                self.all_members(model, n);
-                let out = last.fan_out;
+                self.members(model, n, false);
+                let out = model.net.arch.out_dim;
                 for r in 0..n {
                     let m = picks[r] as usize;
-                    let row = &self.out_all[(m * self.cap + r) * out..][..out];
+                    let row = &self.slots[m].out[r * out..][..out];
                     for j in 0..o {
                         let mut d = model.norm.delta(j, row[j]);
                         if mode == Propagation::Sample {
@@ -208,9 +230,10 @@ impl ChunkWork {
     pub(crate) fn disagreement(&mut self, model: &EnsembleModel, obs: &[f64], act: &[f64], dst: &mut [f64]) {
         let o = model.obs_dim;
         let n = obs.len() / o;
+        assert!(n <= self.cap);
         let members = model.members();
         self.load_inputs(model, obs, act, n);
-        self.all_members(model, n);
+        self.members(model, n, false);
         let out = model.net.arch.out_dim;
         for (r, d) in dst[..n].iter_mut().enumerate() {
             if members < 2 {
@@ -219,7 +242,7 @@ impl ChunkWork {
             }
             let mut total = 0.0f64;
             for j in 0..o {
-                let mu = |m: usize| self.out_all[(m * self.cap + r) * out + j] as f64;
+                let mu = |m: usize| self.slots[m].out[r * out + j] as f64;
                 let mean = (0..members).map(mu).sum::<f64>() / members as f64;
                 total += (0..members).map(|m| (mu(m) - mean).powi(2)).sum::<f64>();
             }
@@ -234,7 +257,7 @@ pub struct Propagator<'m> {
     model: &'m EnsembleModel,
     mode: Propagation,
     batch: usize,
-    chunks: Vec<ChunkWork>,
+    work: ChunkWork,
     picks: Vec<u32>,
     noise: Vec<f64>,
     assign: Vec<u32>,
@@ -243,13 +266,12 @@ pub struct Propagator<'m> {
 impl<'m> Propagator<'m> {
     /// A propagator for at most `batch` rows per call.
     pub fn new(model: &'m EnsembleModel, batch: usize, mode: Propagation) -> Self {
-        let n_chunks = batch.div_ceil(CHUNK);
         let members = model.members() as u32;
         Self {
             model,
             mode,
             batch,
-            chunks: (0..n_chunks).map(|_| ChunkWork::new(model, CHUNK)).collect(),
+            work: ChunkWork::new(model, batch),
             picks: vec![0; batch],
             noise: vec![0.0; batch * model.obs_dim],
             assign: (0..batch as u32).map(|i| i % members).collect(),
@@ -310,15 +332,19 @@ impl<'m> Propagator<'m> {
                 }
             }
         }
-        let (model, mode) = (self.model, self.mode);
-        self.chunks
-            .par_iter_mut()
-            .zip(obs.par_chunks(CHUNK * o))
-            .zip(act.par_chunks(CHUNK * a))
-            .zip(next.par_chunks_mut(CHUNK * o))
-            .zip(self.picks.par_chunks(CHUNK))
-            .zip(self.noise.par_chunks(CHUNK * o))
-            .for_each(|(((((w, s), ac), nx), pk), nz)| w.predict(model, mode, s, ac, nx, pk, nz));
+        self.work.predict(
+            self.model,
+            self.mode,
+            obs,
+            act,
+            next,
+            &self.picks[..n],
+            &self.noise[..if self.mode == Propagation::Sample {
+                n * o
+            } else {
+                0
+            }],
+        );
     }
 
     /// Ensemble disagreement of each row into `dst (n)`: the mean, over unordered pairs of
@@ -330,13 +356,7 @@ impl<'m> Propagator<'m> {
         let (o, a) = (self.model.obs_dim, self.model.act_dim);
         let n = obs.len() / o;
         assert!(n <= self.batch && obs.len() == n * o && act.len() == n * a && dst.len() == n);
-        let model = self.model;
-        self.chunks
-            .par_iter_mut()
-            .zip(obs.par_chunks(CHUNK * o))
-            .zip(act.par_chunks(CHUNK * a))
-            .zip(dst.par_chunks_mut(CHUNK))
-            .for_each(|(((w, s), ac), d)| w.disagreement(model, s, ac, d));
+        self.work.disagreement(self.model, obs, act, dst);
     }
 }
 
@@ -346,9 +366,10 @@ impl<'m> Propagator<'m> {
 /// state into `traj (N × (horizon + 1) × obs)`.
 ///
 /// Particle `i` draws its randomness (its `tsinf` member, `ts1` members, `sample` noise) from
-/// `task_rng(seed, i)` alone, so its rollout does not depend on the other rows. Each chunk of
-/// [`CHUNK`] rows runs its whole rollout on one task (controller and model), so nothing
-/// synchronises per step.
+/// `task_rng(seed, i)` alone, so its rollout does not depend on the other rows. Each step runs
+/// the controllers in parallel over rows, then the members in parallel (two fork-joins per
+/// step, on a pool thread): every member's matmuls cover all rows, which is faster than
+/// splitting the rows.
 ///
 /// # Panics
 /// If the slices' lengths disagree with `N`, the controller and the model.
@@ -370,61 +391,56 @@ pub fn rollout(
     let n = init.len() / o;
     assert!(init.len() == n * o && params.len() == n * np && final_obs.len() == n * o);
     let tl = (horizon + 1) * o;
-    let mut trajs: Vec<Option<&mut [f64]>> = match traj {
-        Some(t) => {
-            assert_eq!(t.len(), n * tl);
-            t.chunks_mut(CHUNK * tl).map(Some).collect()
-        }
-        None => (0..n.div_ceil(CHUNK)).map(|_| None).collect(),
-    };
+    let mut traj = traj;
+    if let Some(t) = traj.as_deref() {
+        assert_eq!(t.len(), n * tl);
+    }
     let members = model.members() as u32;
-    trajs
-        .par_iter_mut()
-        .zip(final_obs.par_chunks_mut(CHUNK * o))
-        .zip(init.par_chunks(CHUNK * o))
-        .zip(params.par_chunks(CHUNK * np))
-        .enumerate()
-        .for_each(|(c, (((tr, fin), s0), pr))| {
-            let rows = s0.len() / o;
-            let mut rngs: Vec<Rng> = (0..rows)
-                .map(|r| task_rng(seed, (c * CHUNK + r) as u64))
-                .collect();
-            let mut w = ChunkWork::new(model, rows);
-            let mut s = s0.to_vec();
-            let mut nx = vec![0.0; rows * o];
-            let mut act = vec![0.0; rows * a];
-            let mut picks: Vec<u32> = rngs.iter_mut().map(|g| g.random_range(0..members)).collect();
-            let sample = mode == Propagation::Sample;
-            let mut noise = vec![0.0; if sample { rows * o } else { 0 }];
-            if let Some(t) = tr.as_deref_mut() {
-                for r in 0..rows {
-                    t[r * tl..r * tl + o].copy_from_slice(&s[r * o..(r + 1) * o]);
-                }
-            }
-            for step in 0..horizon {
-                ctrl.act_batch(pr, &s, &mut act);
-                for x in &mut act {
-                    *x = x.clamp(-1.0, 1.0);
-                }
-                if matches!(mode, Propagation::Ts1 | Propagation::Sample) {
-                    for (r, g) in rngs.iter_mut().enumerate() {
-                        picks[r] = g.random_range(0..members);
-                        if sample {
-                            for z in &mut noise[r * o..(r + 1) * o] {
-                                *z = StandardNormal.sample(g);
-                            }
+    let sample = mode == Propagation::Sample;
+    let mut rngs: Vec<Rng> = (0..n).map(|i| task_rng(seed, i as u64)).collect();
+    let mut picks: Vec<u32> = rngs.iter_mut().map(|g| g.random_range(0..members)).collect();
+    let mut noise = vec![0.0; if sample { n * o } else { 0 }];
+    let mut w = ChunkWork::new(model, n);
+    let mut s = init.to_vec();
+    let mut nx = vec![0.0; n * o];
+    let mut act = vec![0.0; n * a];
+    if let Some(t) = traj.as_deref_mut() {
+        for r in 0..n {
+            t[r * tl..r * tl + o].copy_from_slice(&s[r * o..(r + 1) * o]);
+        }
+    }
+    // The loop runs on a pool thread, so that its per-step fork-joins are cheap.
+    let body = || {
+        for step in 0..horizon {
+            act.par_chunks_mut(CTRL_ROWS * a)
+                .zip(s.par_chunks(CTRL_ROWS * o))
+                .zip(params.par_chunks(CTRL_ROWS * np))
+                .for_each(|((ac, st), pr)| {
+                    ctrl.act_batch(pr, st, ac);
+                    for x in ac {
+                        *x = x.clamp(-1.0, 1.0);
+                    }
+                });
+            if matches!(mode, Propagation::Ts1 | Propagation::Sample) {
+                for (r, g) in rngs.iter_mut().enumerate() {
+                    picks[r] = g.random_range(0..members);
+                    if sample {
+                        for z in &mut noise[r * o..(r + 1) * o] {
+                            *z = StandardNormal.sample(g);
                         }
                     }
                 }
-                w.predict(model, mode, &s, &act, &mut nx, &picks, &noise);
-                std::mem::swap(&mut s, &mut nx);
-                if let Some(t) = tr.as_deref_mut() {
-                    for r in 0..rows {
-                        let off = r * tl + (step + 1) * o;
-                        t[off..off + o].copy_from_slice(&s[r * o..(r + 1) * o]);
-                    }
+            }
+            w.predict(model, mode, &s, &act, &mut nx, &picks, &noise);
+            std::mem::swap(&mut s, &mut nx);
+            if let Some(t) = traj.as_deref_mut() {
+                for r in 0..n {
+                    let off = r * tl + (step + 1) * o;
+                    t[off..off + o].copy_from_slice(&s[r * o..(r + 1) * o]);
                 }
             }
-            fin.copy_from_slice(&s);
-        });
+        }
+        final_obs.copy_from_slice(&s);
+    };
+    rayon::join(body, || ());
 }
