@@ -557,22 +557,51 @@ fn a_particle_rollout_depends_only_on_its_index_and_seed() {
     for mode in [Propagation::Sample, Propagation::Ts1, Propagation::Tsinf] {
         let mut full = vec![0.0; n * O];
         rollout(&model, &ctrl, &params, &init, h, mode, 21, &mut full, None);
-        let k = 130; // crosses a chunk boundary
-        let mut part = vec![0.0; k * O];
-        rollout(
-            &model,
-            &ctrl,
-            &params[..k * ctrl.n_params()],
-            &init[..k * O],
-            h,
-            mode,
-            21,
-            &mut part,
-            None,
-        );
-        assert!(part == full[..k * O], "{mode:?}");
+        // 130 crosses a block boundary; the first 40 rows take the row-major path alone and
+        // the feature-major path in the full batch.
+        for k in [130, 40] {
+            let mut part = vec![0.0; k * O];
+            rollout(
+                &model,
+                &ctrl,
+                &params[..k * ctrl.n_params()],
+                &init[..k * O],
+                h,
+                mode,
+                21,
+                &mut part,
+                None,
+            );
+            assert!(part == full[..k * O], "{mode:?} {k}");
+        }
         let mut other = vec![0.0; n * O];
         rollout(&model, &ctrl, &params, &init, h, mode, 22, &mut other, None);
         assert!(other != full, "{mode:?}: the seed matters");
     }
+    let mut full = vec![0.0; n * O];
+    rollout(
+        &model,
+        &ctrl,
+        &params,
+        &init,
+        h,
+        Propagation::Mean,
+        0,
+        &mut full,
+        None,
+    );
+    let mut part = vec![0.0; 40 * O];
+    let k = 40;
+    rollout(
+        &model,
+        &ctrl,
+        &params[..k * ctrl.n_params()],
+        &init[..k * O],
+        h,
+        Propagation::Mean,
+        0,
+        &mut part,
+        None,
+    );
+    assert!(part == full[..k * O], "mean");
 }

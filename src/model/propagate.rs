@@ -19,14 +19,15 @@
 //! All modes compute every member (the selection happens afterwards), so they cost the same.
 
 use faer::linalg::matmul::matmul;
-use faer::{Accum, Par};
+use faer::{Accum, MatMut, MatRef, Par};
 use rand::RngExt;
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::EnsembleModel;
-use super::network::{MemberWork, forward_hidden, forward_member, view, view_mut, zeroupper};
+use super::network::{LayerLayout, MemberWork, forward_hidden, forward_member, view, view_mut, zeroupper};
+use super::simd;
 use crate::policy::Controller;
 use crate::rng::{Rng, task_rng};
 use crate::{Error, Result};
@@ -84,9 +85,18 @@ impl std::str::FromStr for Propagation {
     }
 }
 
+/// Rows per block of the feature-major path: faer's f32 AVX-512 microkernel covers 96 rows, so
+/// whole blocks of 96 rows as the matmuls' `m` run it unmasked (~10% faster than rows as `n`).
+const BLK: usize = 96;
+
 /// One member's buffers: a forward workspace for one chunk and its output on every row.
 struct MemberSlot {
     mw: MemberWork,
+    /// Feature-major (column-major `rows × features`) input, hidden activations and output of
+    /// up to `CHUNK` rows.
+    cx: Vec<f32>,
+    cacts: Vec<Vec<f32>>,
+    cout: Vec<f32>,
     /// `cap × obs` (mean mode: the mean head without its bias) or `cap × out_dim` (other modes).
     out: Vec<f32>,
 }
@@ -95,6 +105,9 @@ struct MemberSlot {
 pub(crate) struct ChunkWork {
     cap: usize,
     x: Vec<f32>,
+    /// Every member's parameters with each weight matrix transposed (`fan_out × fan_in`
+    /// row-major, i.e. column-major `W`), for the feature-major path.
+    wt: Vec<Vec<f32>>,
     slots: Vec<MemberSlot>,
     /// Sum over members of the output biases of the mean head.
     bias_sum: Vec<f32>,
@@ -112,12 +125,33 @@ impl ChunkWork {
                 *s += v;
             }
         }
+        // Only batches of at least one block take the feature-major path.
+        let wt = (0..if cap >= BLK { arch.members } else { 0 })
+            .map(|m| {
+                let mut t = model.net.member(m).to_vec();
+                for l in &model.net.layout {
+                    let src = &model.net.member(m)[l.w..l.b];
+                    let dst = &mut t[l.w..l.b];
+                    for i in 0..l.fan_in {
+                        for j in 0..l.fan_out {
+                            dst[j * l.fan_in + i] = src[i * l.fan_out + j];
+                        }
+                    }
+                }
+                t
+            })
+            .collect();
+        let rows = cap.min(CHUNK);
         Self {
             cap,
             x: vec![0.0; cap * arch.in_dim],
+            wt,
             slots: (0..arch.members)
                 .map(|_| MemberSlot {
-                    mw: MemberWork::new(arch, cap.min(CHUNK)),
+                    mw: MemberWork::new(arch, rows),
+                    cx: vec![0.0; rows * arch.in_dim],
+                    cacts: arch.hidden.iter().map(|&h| vec![0.0; rows * h]).collect(),
+                    cout: vec![0.0; rows * arch.out_dim],
                     out: vec![0.0; cap * arch.out_dim],
                 })
                 .collect(),
@@ -142,11 +176,33 @@ impl ChunkWork {
         let layout = &model.net.layout;
         let last = *layout.last().expect("at least one layer");
         let (o, in_dim, out) = (model.obs_dim, model.net.arch.in_dim, last.fan_out);
-        let x = &self.x;
+        let (x, wt) = (&self.x, &self.wt);
         self.slots.par_iter_mut().enumerate().for_each(|(m, slot)| {
             let p = model.net.member(m);
-            for r0 in (0..n).step_by(CHUNK) {
-                let k = (n - r0).min(CHUNK);
+            for c0 in (0..n).step_by(CHUNK) {
+                let len = (n - c0).min(CHUNK);
+                // Whole blocks feature-major, the rest row-major; both orientations give the
+                // same bits (faer sums over k in the same order), so a row's result does not
+                // depend on which path it took.
+                let kb = len / BLK * BLK;
+                if kb > 0 {
+                    let cols = if mean_only { o } else { out };
+                    let xc = &x[c0 * in_dim..(c0 + kb) * in_dim];
+                    forward_cm(layout, p, &wt[m], xc, kb, slot, cols);
+                    let dst = &mut slot.out[c0 * cols..(c0 + kb) * cols];
+                    for (r, row) in dst.chunks_exact_mut(cols).enumerate() {
+                        for (j, v) in row.iter_mut().enumerate() {
+                            *v = slot.cout[j * kb + r];
+                        }
+                    }
+                    if !mean_only {
+                        simd::bias_act(dst, &p[last.b..last.end()], false);
+                    }
+                }
+                if len == kb {
+                    continue;
+                }
+                let (r0, k) = (c0 + kb, len - kb);
                 let xc = &x[r0 * in_dim..(r0 + k) * in_dim];
                 if mean_only {
                     forward_hidden(layout, p, xc, k, &mut slot.mw);
@@ -172,7 +228,54 @@ impl ChunkWork {
             }
         });
     }
+}
 
+/// Feature-major forward pass of one member on `k` rows of `x (k × in_dim, row-major)`, `k` a
+/// multiple of [`BLK`]: the hidden layers into `slot.cacts`, then the first `cols` outputs of the
+/// last layer, without bias, into `slot.cout (k × cols, column-major)`.
+fn forward_cm(
+    layout: &[LayerLayout],
+    p: &[f32],
+    wt: &[f32],
+    x: &[f32],
+    k: usize,
+    slot: &mut MemberSlot,
+    cols: usize,
+) {
+    let in_dim = layout[0].fan_in;
+    for (r, row) in x.chunks_exact(in_dim).enumerate() {
+        for (f, &v) in row.iter().enumerate() {
+            slot.cx[f * k + r] = v;
+        }
+    }
+    let last = layout.len() - 1;
+    let MemberSlot { cx, cacts, cout, .. } = slot;
+    for (i, l) in layout.iter().enumerate() {
+        let (prev, cur) = cacts.split_at_mut(i);
+        let a: &[f32] = if i == 0 { cx } else { &prev[i - 1] };
+        let w = MatRef::from_column_major_slice(&wt[l.w..l.b], l.fan_in, l.fan_out);
+        let (dst, w): (&mut [f32], _) = if i == last {
+            (&mut cout[..k * cols], w.subcols(0, cols))
+        } else {
+            (&mut cur[0][..k * l.fan_out], w)
+        };
+        let n_out = w.ncols();
+        matmul(
+            MatMut::from_column_major_slice_mut(dst, k, n_out),
+            Accum::Replace,
+            MatRef::from_column_major_slice(&a[..k * l.fan_in], k, l.fan_in),
+            w,
+            1.0f32,
+            Par::Seq,
+        );
+        zeroupper();
+        if i < last {
+            simd::bias_act_cols(dst, &p[l.b..l.end()], k);
+        }
+    }
+}
+
+impl ChunkWork {
     /// Next states of `n` rows. `picks[i]` is the member of row `i` (ts1, tsinf, sample) and
     /// `noise` holds `n × obs` standard normals (sample).
     #[allow(clippy::too_many_arguments)]

@@ -129,6 +129,17 @@ simd_fn! {
 }
 
 simd_fn! {
+    /// ReLU(`dst + b`) on a column-major `dst (rows × b.len())`: column `j` gets `b[j]`.
+    pub fn bias_act_cols(dst: &mut [f32], b: &[f32], rows: usize) {
+        for (col, &bb) in dst.chunks_exact_mut(rows).zip(b) {
+            for x in col.iter_mut() {
+                *x = (*x + bb).max(0.0);
+            }
+        }
+    }
+}
+
+simd_fn! {
     /// `d = 0` wherever `a <= 0` (the ReLU derivative, from post-activation values) on
     /// `d (rows × out.len())`, and `out` = the column sums of the masked `d`
     /// (in row order): one pass instead of two.
