@@ -215,20 +215,8 @@ pub fn report_md(info: &SweepInfo, cells: &[CellResult]) -> String {
          repetitions finished.\n\n",
     );
     for ((env, label), cs) in groups(cells) {
-        let _ = writeln!(
-            out,
-            "## {env}{}\n",
-            if label.is_empty() {
-                String::new()
-            } else {
-                format!(" ({label})")
-            }
-        );
-        let inits: Vec<&String> = info
-            .inits
-            .iter()
-            .filter(|i| cs.iter().any(|c| &c.init == *i))
-            .collect();
+        let _ = writeln!(out, "## {env}{}\n", label_suffix(&label));
+        let inits = inits_present(&info.inits, &cs);
         let horizons: Vec<String> = cs
             .first()
             .map(|c| c.horizons.iter().map(|h| h.horizon.clone()).collect())
@@ -338,16 +326,8 @@ pub fn plots(dir: &Path, info: &SweepInfo, cells: &[CellResult]) -> Result<Vec<P
     let mut files = vec![];
     for ((env, label), cs) in groups(cells) {
         let stem = file_stem(&env, &label);
-        let suffix = if label.is_empty() {
-            String::new()
-        } else {
-            format!(" ({label})")
-        };
-        let inits: Vec<&String> = info
-            .inits
-            .iter()
-            .filter(|i| cs.iter().any(|c| &c.init == *i))
-            .collect();
+        let suffix = label_suffix(&label);
+        let inits = inits_present(&info.inits, &cs);
         let of = |i: &str| -> Vec<&CellResult> { cs.iter().copied().filter(|c| c.init == i).collect() };
 
         // Training data on each descriptor dimension: one row of panels per budget, summed over
@@ -577,4 +557,21 @@ pub fn report(dir: &Path, with_plots: bool) -> Result<ReportOutcome> {
         expected: info.cells,
         files,
     })
+}
+
+/// The sweep's initializers that have cells in `cs`, in the sweep's order.
+fn inits_present<'a>(inits: &'a [String], cs: &[&CellResult]) -> Vec<&'a String> {
+    inits
+        .iter()
+        .filter(|i| cs.iter().any(|c| &c.init == *i))
+        .collect()
+}
+
+/// ` (label)` for a group of other swept keys, empty when there are none.
+fn label_suffix(label: &str) -> String {
+    if label.is_empty() {
+        String::new()
+    } else {
+        format!(" ({label})")
+    }
 }

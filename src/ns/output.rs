@@ -21,29 +21,16 @@ use crate::data::npz::{Array, write_atomic, write_npz};
 use crate::policy::Trajectories;
 use crate::{Error, Result};
 
+/// The rollout layout (`data::trajectory_arrays`) plus each row's novelty and generation.
 fn arrays(tr: &Trajectories, novelty: &[f64], generation: &[u64]) -> Vec<(&'static str, Array)> {
     let n = tr.n;
-    vec![
-        ("params", Array::f64(&[n, tr.n_params], tr.params.clone())),
-        ("bd", Array::f64(&[n, tr.bd_dim], tr.bd.clone())),
-        ("novelty", Array::f64(&[n], novelty.to_vec())),
-        (
-            "generation",
-            Array::i64(&[n], generation.iter().map(|&g| g as i64).collect()),
-        ),
-        (
-            "states",
-            Array::f64(&[n, tr.horizon + 1, tr.obs_dim], tr.states.clone()),
-        ),
-        (
-            "actions",
-            Array::f64(&[n, tr.horizon, tr.act_dim], tr.actions.clone()),
-        ),
-        (
-            "lengths",
-            Array::i64(&[n], tr.lengths.iter().map(|&l| l as i64).collect()),
-        ),
-    ]
+    let mut a = crate::data::trajectory_arrays(tr);
+    a.push(("novelty", Array::f64(&[n], novelty.to_vec())));
+    a.push((
+        "generation",
+        Array::i64(&[n], generation.iter().map(|&g| g as i64).collect()),
+    ));
+    a
 }
 
 /// Writes `archive.npz`, `population.npz`, `evaluated.npz`, `log.csv` and `config.toml` for `res`
