@@ -29,6 +29,12 @@ n_transfer = 6
 real_budget = 40
 "#;
 
+/// [`SMALL`] with the committed example archive as its fixed test set.
+fn small() -> String {
+    let test = Path::new(env!("CARGO_MANIFEST_DIR")).join("archives/redundant_arm/archive.npz");
+    format!("{SMALL}[eval]\ntest = {:?}\n", test.to_str().unwrap())
+}
+
 fn mbns(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_mbns"))
         .args(args)
@@ -57,7 +63,7 @@ fn metrics_without_times(dir: &Path) -> Vec<serde_json::Value> {
 fn a_small_run_writes_every_output_with_consistent_metrics() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("small.toml");
-    std::fs::write(&cfg, SMALL).unwrap();
+    std::fs::write(&cfg, small()).unwrap();
     let out = dir.path().join("out");
     let o = mbns(&["run", s(&cfg), "--out", s(&out), "--quiet"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -65,7 +71,7 @@ fn a_small_run_writes_every_output_with_consistent_metrics() {
     // The resolved configuration parses back to the same values, defaults written out.
     let resolved = std::fs::read_to_string(out.join("config.toml")).unwrap();
     let back = mbns::experiment::RunConfig::from_toml(&resolved).unwrap();
-    let orig = mbns::experiment::RunConfig::from_toml(SMALL).unwrap();
+    let orig = mbns::experiment::RunConfig::from_toml(&small()).unwrap();
     assert_eq!(back, orig);
     assert!(resolved.contains("weight_decay") && resolved.contains("lambda_add"));
 
@@ -98,6 +104,14 @@ fn a_small_run_writes_every_output_with_consistent_metrics() {
         .sum();
         assert_eq!(conf, transferred);
         assert!(line["disagreement"].as_f64().unwrap() >= 0.0);
+        // The fixed test set: the example archive's 66 policies, every iteration.
+        let tq1 = line["test_bd_error_q1"].as_f64().unwrap();
+        let tmed = line["test_bd_error_median"].as_f64().unwrap();
+        let tq3 = line["test_bd_error_q3"].as_f64().unwrap();
+        assert!(0.0 <= tq1 && tq1 <= tmed && tmed <= tq3, "{line}");
+        let tpe = line["test_prediction_errors"].as_array().unwrap();
+        assert_eq!(tpe.len(), 3);
+        assert!(tpe.iter().all(|h| h["median"].as_f64().unwrap().is_finite()));
         assert!(line["real_archive_coverage"].as_f64().unwrap() > 0.0);
     }
     assert!(prev_evals <= 40);
@@ -106,6 +120,11 @@ fn a_small_run_writes_every_output_with_consistent_metrics() {
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["real_evaluations"].as_u64().unwrap(), prev_evals);
     assert_eq!(summary["iterations"], 4);
+    assert_eq!(
+        summary["final_test_bd_error_median"],
+        m[3]["test_bd_error_median"]
+    );
+    assert_eq!(summary["final_bd_error_median"], m[3]["bd_error_median"]);
 
     let archive = Npz::read(out.join("archive.npz")).unwrap();
     let n = archive.floats("params").unwrap().0[0];
@@ -129,7 +148,7 @@ fn a_small_run_writes_every_output_with_consistent_metrics() {
 fn a_killed_run_resumes_to_the_same_results() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("small.toml");
-    std::fs::write(&cfg, SMALL).unwrap();
+    std::fs::write(&cfg, small()).unwrap();
     let full = dir.path().join("full");
     let o = mbns(&["run", s(&cfg), "--out", s(&full), "--quiet"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -181,6 +200,7 @@ fn bad_configurations_are_one_line_errors_and_create_nothing() {
         ("[model]\nlr = -1.0\n", "lr"),
         ("[loop]\nreal_budget = 3\n", "loop.real_budget"),
         ("[eval]\nhorizons = [0]\n", "eval.horizons"),
+        ("[eval]\ntest = \"no_such_archive.npz\"\n", "no_such_archive.npz"),
     ];
     for (i, (text, needle)) in cases.iter().enumerate() {
         let cfg = dir.path().join(format!("bad{i}.toml"));
@@ -193,6 +213,24 @@ fn bad_configurations_are_one_line_errors_and_create_nothing() {
         assert!(err.trim().lines().count() <= 3, "{err}");
         assert!(!out.exists(), "{text}: the output folder must not be created");
     }
+    // A test set for another environment.
+    let arm_test = Path::new(env!("CARGO_MANIFEST_DIR")).join("archives/redundant_arm/archive.npz");
+    let cfg = dir.path().join("bic.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[env]\nname = \"ball_in_cup\"\n[eval]\ntest = {:?}\n",
+            s(&arm_test)
+        ),
+    )
+    .unwrap();
+    let out = dir.path().join("out_bic");
+    let o = mbns(&["run", s(&cfg), "--out", s(&out)]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("eval.test") && err.contains("ball_in_cup"), "{err}");
+    assert!(!out.exists());
+
     let o = mbns(&["run", s(&dir.path().join("missing.toml"))]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("missing.toml"));

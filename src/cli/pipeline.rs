@@ -196,6 +196,10 @@ pub struct NsArgs {
     /// With --model: stop predicted rollouts where the real system would (illegal arm move, catch).
     #[arg(long)]
     model_termination: bool,
+    /// With --model: keep each predicted observation consistent (the arm's end effector recomputed
+    /// from the predicted joint angles).
+    #[arg(long)]
+    model_projection: bool,
     /// Output folder: archive.npz, population.npz, log.csv, config.toml.
     #[arg(long)]
     out: PathBuf,
@@ -224,7 +228,8 @@ pub fn ns(a: NsArgs, quiet: bool) -> Result<()> {
                 .unwrap_or_default();
             let mut ev = ns::ModelEvaluator::new(m, env.as_ref(), mode, checked.novelty_aggregation, a.seed)
                 .with_context(|| path)?
-                .with_termination(a.model_termination);
+                .with_termination(a.model_termination)
+                .with_projection(a.model_projection);
             ns::run(env.as_ref(), &mut ev, &cfg, a.seed, &mut tick)?
         }
         None => {

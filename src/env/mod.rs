@@ -40,6 +40,13 @@ pub trait Env: Send + Sync {
         let _ = (prev, next);
         None
     }
+    /// Makes a model-predicted observation consistent with what the system's observation is known
+    /// to satisfy, in place: a learned model predicts every entry independently, even those that
+    /// are functions of the others (the arm's end effector is the forward kinematics of its joint
+    /// angles). Applied after every model step when asked for. Default: nothing.
+    fn project_predicted(&self, obs: &mut [f64]) {
+        let _ = obs;
+    }
 }
 
 /// How an episode ends on a step (see [`Env::predicted_end`]).

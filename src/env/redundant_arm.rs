@@ -147,6 +147,29 @@ impl RedundantArm {
         }
     }
 
+    /// Calls `f` with the joint points of the angles in observation `obs` (`theta = obs * pi`),
+    /// without allocating for up to 64 joints.
+    fn with_obs_points<R>(&self, obs: &[f64], f: impl FnOnce(&[f64], &[f64]) -> R) -> R {
+        let n = self.n;
+        let mut theta = [0.0; 64];
+        let mut xs = [0.0; 65];
+        let mut ys = [0.0; 65];
+        let (mut tv, mut xv, mut yv);
+        let (theta, xs, ys): (&mut [f64], &mut [f64], &mut [f64]) = if n <= 64 {
+            (&mut theta[..n], &mut xs[..n + 1], &mut ys[..n + 1])
+        } else {
+            tv = vec![0.0; n];
+            xv = vec![0.0; n + 1];
+            yv = vec![0.0; n + 1];
+            (&mut tv[..], &mut xv[..], &mut yv[..])
+        };
+        for (t, o) in theta.iter_mut().zip(&obs[..n]) {
+            *t = o * std::f64::consts::PI;
+        }
+        self.fk(theta, xs, ys);
+        f(xs, ys)
+    }
+
     /// [`Self::forward_kinematics`] into separate x and y arrays, without allocating.
     #[inline(always)]
     fn fk(&self, theta: &[f64], xs: &mut [f64], ys: &mut [f64]) {
@@ -492,25 +515,17 @@ impl Env for RedundantArm {
         if next.iter().any(|x| !x.is_finite()) {
             return Some(super::End::Refused);
         }
-        let mut theta = [0.0; 64];
-        let mut xs = [0.0; 65];
-        let mut ys = [0.0; 65];
-        let (mut tv, mut xv, mut yv);
-        let (theta, xs, ys): (&mut [f64], &mut [f64], &mut [f64]) = if n <= 64 {
-            (&mut theta[..n], &mut xs[..n + 1], &mut ys[..n + 1])
-        } else {
-            tv = vec![0.0; n];
-            xv = vec![0.0; n + 1];
-            yv = vec![0.0; n + 1];
-            (&mut tv[..], &mut xv[..], &mut yv[..])
-        };
-        for (t, o) in theta.iter_mut().zip(next) {
-            *t = o * std::f64::consts::PI;
-        }
-        self.fk(theta, xs, ys);
         let omega_last = (next[n - 1] - prev[n - 1]) * std::f64::consts::PI / (2.0 * DT);
-        self.check([prev[n], prev[n + 1]], xs, ys, omega_last)
-            .map(|_| super::End::Refused)
+        self.with_obs_points(next, |xs, ys| {
+            self.check([prev[n], prev[n + 1]], xs, ys, omega_last)
+                .map(|_| super::End::Refused)
+        })
+    }
+    /// The end effector becomes the forward kinematics of the predicted joint angles.
+    fn project_predicted(&self, obs: &mut [f64]) {
+        let n = self.n;
+        let (x, y) = self.with_obs_points(obs, |xs, ys| (xs[n], ys[n]));
+        (obs[n], obs[n + 1]) = (x, y);
     }
     fn name(&self) -> &str {
         if self.walls {
@@ -1135,6 +1150,31 @@ mod tests {
         ep.reset(&mut [0.0; 9]);
         assert!(ep.step(&[0.1; 7], &mut [0.0; 9]));
         assert_eq!(ep.violation(), Some(Violation::SelfCollision));
+    }
+
+    #[test]
+    fn projection_recomputes_the_end_effector_from_the_angles() {
+        let arm = RedundantArm::new(N, true);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut obs = vec![0.0; N + 2];
+        let mut ep = arm.arm_episode();
+        ep.reset(&mut obs);
+        // A real observation is already consistent.
+        let mut p = obs.clone();
+        arm.project_predicted(&mut p);
+        close(&p, &obs, 1e-15);
+        // A prediction with drifted angles and an unrelated end effector.
+        for x in &mut p[..N] {
+            *x += rng.random_range(-0.05..0.05);
+        }
+        (p[N], p[N + 1]) = (0.1, 0.9);
+        let theta: Vec<f64> = p[..N].iter().map(|o| o * PI).collect();
+        let mut points = vec![[0.0; 2]; N + 1];
+        arm.forward_kinematics(&theta, &mut points);
+        let before = p[..N].to_vec();
+        arm.project_predicted(&mut p);
+        assert_eq!(p[..N], before[..], "the angles are kept");
+        assert_eq!([p[N], p[N + 1]], points[N]);
     }
 }
 

@@ -100,6 +100,9 @@ pub struct LoopSection {
     /// Stop rollouts on the model where the environment's termination rules, applied to the
     /// predicted observations, would stop the real system (an illegal arm move, a catch).
     pub model_termination: bool,
+    /// Repair each predicted observation where the environment knows how its entries are tied
+    /// (the arm: the end effector recomputed from the predicted joint angles), during the search.
+    pub model_projection: bool,
 }
 
 impl Default for LoopSection {
@@ -113,6 +116,7 @@ impl Default for LoopSection {
             real_budget: None,
             propagation: Propagation::Mean,
             model_termination: false,
+            model_projection: false,
         }
     }
 }
@@ -123,12 +127,19 @@ impl Default for LoopSection {
 pub struct EvalSection {
     /// n-step horizons (the full horizon is always added).
     pub horizons: Vec<usize>,
+    /// A fixed set of real test trajectories (rollout or study layout, e.g. a real NS archive
+    /// from `mbns ns`), relative to the configuration file. Each iteration's model is measured on
+    /// them too, the same policies every time: descriptor error and prediction errors, free of
+    /// the selection effect of measuring on what the search just chose. Not counted as real
+    /// evaluations; unset: no test set.
+    pub test: Option<PathBuf>,
 }
 
 impl Default for EvalSection {
     fn default() -> Self {
         Self {
             horizons: vec![1, 20],
+            test: None,
         }
     }
 }
@@ -143,9 +154,17 @@ pub struct CheckedRunConfig {
 
 impl RunConfig {
     /// Reads and parses `path`; errors name the file and the key.
+    /// Relative file names in it (`eval.test`) are resolved against the file's folder.
     pub fn from_file(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        Self::from_toml(&text).map_err(|msg| Error::bad_file(path, msg))
+        let mut cfg = Self::from_toml(&text).map_err(|msg| Error::bad_file(path, msg))?;
+        if let Some(t) = &cfg.eval.test
+            && t.is_relative()
+        {
+            let joined = path.parent().unwrap_or(Path::new(".")).join(t);
+            cfg.eval.test = Some(std::path::absolute(&joined).unwrap_or(joined));
+        }
+        Ok(cfg)
     }
 
     /// Parses TOML text; the error message names the key (and line) at fault.
@@ -212,6 +231,10 @@ impl RunConfig {
                 format!("{:?}: each must be in 1..={}", self.eval.horizons, env.horizon()),
             ));
         }
+        if let Some(p) = &self.eval.test {
+            super::run::read_test_set(p, env.as_ref())
+                .map_err(|e| Error::invalid("eval.test", e.to_string()))?;
+        }
         Ok(CheckedRunConfig {
             cfg: self.clone(),
             ns,
@@ -273,6 +296,10 @@ pub fn annotated(cfg: &RunConfig) -> String {
             "[loop]" => Some((
                 "real_budget",
                 "# real_budget = 400         # unset: no cap on real evaluations",
+            )),
+            "[eval]" => Some((
+                "test",
+                "# test = \"../archives/redundant_arm/archive.npz\"   # fixed real test trajectories; unset: none",
             )),
             _ => None,
         };

@@ -1,6 +1,7 @@
 //! Experiments: run configurations and the model-based NS loop with checkpoints.
 
 pub mod config;
+pub(crate) mod nullable;
 pub mod plots;
 pub mod report;
 pub mod run;

@@ -18,7 +18,7 @@ use crate::data::{TestTrajectories, Transitions, read_transitions, transition_ar
 use crate::env::Env;
 use crate::eval::{ModelClosedLoop, prediction_errors};
 use crate::model::{EnsembleModel, Propagator, train};
-use crate::ns::{CoverageGrid, ModelEvaluator, NsResult, traj::append_rows};
+use crate::ns::{Aggregation, CoverageGrid, Evaluator, ModelEvaluator, NsResult, traj::append_rows};
 use crate::policy::{Trajectories, rollout};
 use crate::rng::derive_seed;
 use crate::{Error, Result};
@@ -27,6 +27,7 @@ const STREAM_INIT: u64 = 1;
 const STREAM_TRAIN: u64 = 2;
 const STREAM_NS: u64 = 3;
 const STREAM_MODEL: u64 = 4;
+const STREAM_TEST: u64 = 5;
 
 /// One line of `metrics.jsonl`, written after each iteration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -39,11 +40,25 @@ pub struct IterationMetrics {
     /// Individuals sent to the real environment this iteration.
     pub transferred: usize,
     /// Euclidean distance between model and real descriptors of the transferred individuals.
+    #[serde(with = "super::nullable")]
     pub bd_error_median: f64,
+    #[serde(with = "super::nullable")]
     pub bd_error_q1: f64,
+    #[serde(with = "super::nullable")]
     pub bd_error_q3: f64,
     /// The current model's prediction errors on the transferred individuals' real trajectories.
     pub prediction_errors: Vec<HorizonSummary>,
+    /// The same descriptor error for the fixed test set (`eval.test`): the model that ran this
+    /// iteration's search, evaluated as the search evaluates, against the test policies' real
+    /// descriptors. `null` without a test set.
+    #[serde(with = "super::nullable")]
+    pub test_bd_error_median: f64,
+    #[serde(with = "super::nullable")]
+    pub test_bd_error_q1: f64,
+    #[serde(with = "super::nullable")]
+    pub test_bd_error_q3: f64,
+    /// The study's prediction errors on the test set (empty without one).
+    pub test_prediction_errors: Vec<HorizonSummary>,
     /// Mean ensemble disagreement along the transferred individuals' model trajectories.
     pub disagreement: f64,
     /// Confusion counts: "novel" means the descriptor falls into a coverage cell the real
@@ -59,18 +74,24 @@ pub struct IterationMetrics {
     pub transitions: usize,
     /// Training epochs of the model used in this iteration's search (0 if it was not retrained).
     pub train_epochs: usize,
+    #[serde(with = "super::nullable")]
     pub train_holdout_loss: f64,
     pub train_seconds: f64,
     pub search_seconds: f64,
     pub real_eval_seconds: f64,
+    /// Measuring the test set.
+    pub test_seconds: f64,
 }
 
 /// Mean, std and median of one horizon's prediction error.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HorizonSummary {
     pub horizon: String,
+    #[serde(with = "super::nullable")]
     pub mean: f64,
+    #[serde(with = "super::nullable")]
     pub std: f64,
+    #[serde(with = "super::nullable")]
     pub median: f64,
 }
 
@@ -84,8 +105,13 @@ pub struct Summary {
     pub real_evaluations: usize,
     pub real_archive_size: usize,
     pub real_archive_coverage: f64,
+    #[serde(with = "super::nullable")]
     pub final_bd_error_median: f64,
     pub final_prediction_errors: Vec<HorizonSummary>,
+    /// The last iteration's descriptor error on the fixed test set (`null` without one).
+    #[serde(with = "super::nullable")]
+    pub final_test_bd_error_median: f64,
+    pub final_test_prediction_errors: Vec<HorizonSummary>,
 }
 
 /// Progress reports of a run, for the CLI's bar.
@@ -169,6 +195,70 @@ fn summaries(h: &[crate::eval::HorizonError]) -> Vec<HorizonSummary> {
         .collect()
 }
 
+/// The fixed test set of a run (`eval.test`): real trajectories and their real descriptors.
+pub(crate) struct TestSet {
+    pub traj: TestTrajectories,
+    pub bd: Vec<f64>,
+}
+
+/// Reads `eval.test` and checks it against `env` and its controller.
+pub(crate) fn read_test_set(path: &Path, env: &dyn Env) -> Result<TestSet> {
+    let traj = TestTrajectories::read(path)?;
+    let p = crate::policy::Controller::new(env.obs_dim(), env.act_dim()).n_params();
+    if traj.obs_dim != env.obs_dim() || traj.n_params != p {
+        return Err(Error::bad_file(
+            path,
+            format!(
+                "{} observations and {} parameters per policy, but {} has {} and {p}",
+                traj.obs_dim,
+                traj.n_params,
+                env.name(),
+                env.obs_dim()
+            ),
+        ));
+    }
+    if traj.n == 0 {
+        return Err(Error::bad_file(path, "holds no trajectories"));
+    }
+    let (o, d) = (traj.obs_dim, env.bd_dim());
+    let mut bd = vec![0.0; traj.n * d];
+    for i in 0..traj.n {
+        let last = &traj.states_of(i)[traj.steps[i] * o..(traj.steps[i] + 1) * o];
+        env.descriptor(last, &mut bd[i * d..(i + 1) * d]);
+    }
+    Ok(TestSet { traj, bd })
+}
+
+/// Descriptor-error quartiles and prediction errors of `model` on the test set.
+fn test_metrics(
+    cfg: &CheckedRunConfig,
+    env: &dyn Env,
+    model: &EnsembleModel,
+    test: &TestSet,
+    k: usize,
+) -> Result<((f64, f64, f64), Vec<HorizonSummary>)> {
+    let c = &cfg.cfg;
+    let seed = derive_seed(derive_seed(c.seed, STREAM_TEST), k as u64);
+    let mut ev = ModelEvaluator::new(model, env, c.loop_.propagation, Aggregation::MeanPrediction, seed)?
+        .with_termination(c.loop_.model_termination)
+        .with_projection(c.loop_.model_projection);
+    let pred = ev.evaluate(&test.traj.params)?.trajectories;
+    let d = env.bd_dim();
+    let err: Vec<f64> = (0..test.traj.n)
+        .map(|i| {
+            pred.bd_of(i)
+                .iter()
+                .zip(&test.bd[i * d..(i + 1) * d])
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    let cl = ModelClosedLoop::new(model, c.loop_.propagation, seed ^ 0x5eed);
+    let pe = summaries(&prediction_errors(&cl, &test.traj, &c.eval.horizons)?.horizons);
+    Ok((quartiles(&err), pe))
+}
+
 fn train_model(
     cfg: &CheckedRunConfig,
     env: &dyn Env,
@@ -208,6 +298,12 @@ pub fn run(
     std::fs::write(dir.join("config.toml"), c.to_toml())
         .map_err(|e| Error::io(dir.join("config.toml"), e))?;
 
+    let test = c
+        .eval
+        .test
+        .as_deref()
+        .map(|p| read_test_set(p, env))
+        .transpose()?;
     let mut st = match (resume, paths.latest_ckpt()) {
         (true, Some((_, p))) => load_checkpoint(&p, env)?,
         _ => bootstrap(cfg, env, progress)?,
@@ -230,7 +326,8 @@ pub fn run(
             c.ns.novelty_aggregation,
             seed_model,
         )?
-        .with_termination(c.loop_.model_termination);
+        .with_termination(c.loop_.model_termination)
+        .with_projection(c.loop_.model_projection);
         let res: NsResult = crate::ns::run(
             env,
             &mut ev,
@@ -240,6 +337,14 @@ pub fn run(
         )?;
         let search_seconds = t0.elapsed().as_secs_f64();
         let archive = res.archive.trajectories();
+
+        // The same model on the fixed test set.
+        let t2 = Instant::now();
+        let ((tq1, tmed, tq3), test_pe) = match &test {
+            Some(t) => test_metrics(cfg, env, &st.model, t, k)?,
+            None => ((f64::NAN, f64::NAN, f64::NAN), vec![]),
+        };
+        let test_seconds = t2.elapsed().as_secs_f64();
 
         // Choose who goes to the real environment.
         let mut rows: Vec<usize> = (0..archive.n).collect();
@@ -318,6 +423,10 @@ pub fn run(
             bd_error_q1: q1,
             bd_error_q3: q3,
             prediction_errors: pe,
+            test_bd_error_median: tmed,
+            test_bd_error_q1: tq1,
+            test_bd_error_q3: tq3,
+            test_prediction_errors: test_pe,
             disagreement,
             novel_model_and_real: conf[0],
             novel_model_only: conf[1],
@@ -331,6 +440,7 @@ pub fn run(
             train_seconds,
             search_seconds,
             real_eval_seconds,
+            test_seconds,
         };
         progress.iteration(&m);
         st.metrics.push(m);
@@ -436,7 +546,10 @@ fn read_traj(path: &Path, env: &dyn Env) -> Result<(Trajectories, Vec<u64>)> {
 struct CkptState {
     done: usize,
     real_evaluations: usize,
-    pending_train: (usize, f64, f64),
+    pending_epochs: usize,
+    #[serde(with = "super::nullable")]
+    pending_holdout_loss: f64,
+    pending_seconds: f64,
     has_model_archive: bool,
 }
 
@@ -463,7 +576,9 @@ fn save_checkpoint(paths: &RunPaths, st: &State) -> Result<()> {
     let cs = CkptState {
         done: st.done,
         real_evaluations: st.real_evaluations,
-        pending_train: st.pending_train,
+        pending_epochs: st.pending_train.0,
+        pending_holdout_loss: st.pending_train.1,
+        pending_seconds: st.pending_train.2,
         has_model_archive: st.model_archive.is_some(),
     };
     std::fs::write(
@@ -508,7 +623,7 @@ fn load_checkpoint(dir: &Path, env: &dyn Env) -> Result<State> {
         real_iteration,
         model_archive,
         metrics,
-        pending_train: cs.pending_train,
+        pending_train: (cs.pending_epochs, cs.pending_holdout_loss, cs.pending_seconds),
     })
 }
 
@@ -541,6 +656,8 @@ fn write_outputs(cfg: &CheckedRunConfig, env: &dyn Env, paths: &RunPaths, st: &S
         real_archive_coverage: cov.coverage(),
         final_bd_error_median: last.map_or(f64::NAN, |m| m.bd_error_median),
         final_prediction_errors: last.map_or(vec![], |m| m.prediction_errors.clone()),
+        final_test_bd_error_median: last.map_or(f64::NAN, |m| m.test_bd_error_median),
+        final_test_prediction_errors: last.map_or(vec![], |m| m.test_prediction_errors.clone()),
     };
     let js = serde_json::to_string_pretty(&summary).unwrap_or_default();
     crate::data::npz::write_atomic(&d.join("summary.json"), |w| {

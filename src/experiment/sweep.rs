@@ -510,45 +510,16 @@ impl std::str::FromStr for Shard {
     }
 }
 
-/// `null` in JSON for a non-finite float, back to NaN.
-mod nullable {
-    use serde::{Deserialize, Deserializer, Serializer};
-    pub fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
-        if x.is_finite() {
-            s.serialize_f64(*x)
-        } else {
-            s.serialize_none()
-        }
-    }
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
-    }
-}
-
-/// [`nullable`] for vectors.
-mod nullable_vec {
-    use serde::{Deserialize, Deserializer, Serializer};
-    pub fn serialize<S: Serializer>(x: &[f64], s: S) -> Result<S::Ok, S::Error> {
-        s.collect_seq(x.iter().map(|v| v.is_finite().then_some(*v)))
-    }
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
-        Ok(Vec::<Option<f64>>::deserialize(d)?
-            .into_iter()
-            .map(|v| v.unwrap_or(f64::NAN))
-            .collect())
-    }
-}
-
 /// A cell's prediction error at one horizon.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HorizonResult {
     /// `"1"`, `"20"`, `"full"`.
     pub horizon: String,
-    #[serde(with = "nullable")]
+    #[serde(with = "super::nullable")]
     pub mean: f64,
-    #[serde(with = "nullable")]
+    #[serde(with = "super::nullable")]
     pub std: f64,
-    #[serde(with = "nullable")]
+    #[serde(with = "super::nullable")]
     pub median: f64,
     /// Pooled values (dimensions × start times × trajectories; trajectories for `full`).
     pub count: usize,
@@ -578,7 +549,7 @@ pub struct LoopResult {
     pub coverage: Vec<f64>,
     pub bd_dim: usize,
     /// Final real archive descriptors, `n × bd_dim`.
-    #[serde(with = "nullable_vec")]
+    #[serde(with = "super::nullable::vec")]
     pub archive_bd: Vec<f64>,
 }
 
@@ -597,16 +568,16 @@ pub struct CellResult {
     /// Transitions in the initial data.
     pub transitions: usize,
     pub train_epochs: usize,
-    #[serde(with = "nullable")]
+    #[serde(with = "super::nullable")]
     pub train_holdout_loss: f64,
     /// Test trajectories the errors are measured on.
     pub test_trajectories: usize,
     pub horizons: Vec<HorizonResult>,
     /// Full-horizon error of each test trajectory.
-    #[serde(with = "nullable_vec")]
+    #[serde(with = "super::nullable::vec")]
     pub full_per_trajectory: Vec<f64>,
     /// Mean error along the full-horizon rollout, `t = 0..=T`.
-    #[serde(with = "nullable_vec")]
+    #[serde(with = "super::nullable::vec")]
     pub along: Vec<f64>,
     pub hist: DataHistograms,
     pub full_loop: Option<LoopResult>,

@@ -38,7 +38,7 @@ pub mod train;
 
 pub use network::{Arch, Ensemble, LogStdBounds};
 pub use normalizer::Normalizer;
-pub use propagate::{Propagation, Propagator, rollout};
+pub use propagate::{Projection, Propagation, Propagator, rollout, rollout_projected};
 pub use train::{CheckedTrainConfig, EpochStats, TrainConfig, TrainSummary, train};
 
 /// A trained model: network, normaliser, and how it was made.

@@ -489,6 +489,31 @@ pub fn rollout(
     final_obs: &mut [f64],
     traj: Option<&mut [f64]>,
 ) {
+    rollout_projected(
+        model, ctrl, params, init, horizon, mode, seed, final_obs, traj, None,
+    );
+}
+
+/// A predicted observation's repair, applied in place after every model step (see
+/// [`crate::env::Env::project_predicted`]).
+pub type Projection<'a> = &'a (dyn Fn(&mut [f64]) + Sync);
+
+/// [`rollout()`], with `project` applied to every row's predicted observation after each step,
+/// before the controllers see it.
+#[allow(clippy::too_many_arguments)]
+#[track_caller]
+pub fn rollout_projected(
+    model: &EnsembleModel,
+    ctrl: &Controller,
+    params: &[f64],
+    init: &[f64],
+    horizon: usize,
+    mode: Propagation,
+    seed: u64,
+    final_obs: &mut [f64],
+    traj: Option<&mut [f64]>,
+    project: Option<Projection>,
+) {
     let (o, a, np) = (model.obs_dim, model.act_dim, ctrl.n_params());
     assert_eq!((ctrl.obs_dim, ctrl.act_dim), (o, a));
     let n = init.len() / o;
@@ -536,6 +561,9 @@ pub fn rollout(
             }
             w.predict(model, mode, &s, &act, &mut nx, &picks, &noise);
             std::mem::swap(&mut s, &mut nx);
+            if let Some(p) = project {
+                s.par_chunks_mut(o).with_min_len(64).for_each(p);
+            }
             if let Some(t) = traj.as_deref_mut() {
                 for r in 0..n {
                     let off = r * tl + (step + 1) * o;

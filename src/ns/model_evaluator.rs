@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use super::evaluator::{Evaluation, Evaluator, MemberDescriptors};
 use super::novelty::Aggregation;
 use crate::env::Env;
-use crate::model::{Ensemble, EnsembleModel, Propagation, rollout};
+use crate::model::{Ensemble, EnsembleModel, Propagation, rollout_projected};
 use crate::policy::{Controller, Trajectories};
 use crate::rng::derive_seed;
 use crate::{Error, Result};
@@ -24,6 +24,8 @@ pub struct ModelEvaluator<'a> {
     members: Vec<EnsembleModel>,
     /// Stop each predicted rollout where the real system would (see [`Env::predicted_end`]).
     termination: bool,
+    /// Repair every predicted observation (see [`Env::project_predicted`]).
+    projection: bool,
     seed: u64,
     calls: u64,
     model_steps: u64,
@@ -65,6 +67,7 @@ impl<'a> ModelEvaluator<'a> {
             mode,
             members,
             termination: false,
+            projection: false,
             seed,
             calls: 0,
             model_steps: 0,
@@ -77,6 +80,14 @@ impl<'a> ModelEvaluator<'a> {
     /// horizon).
     pub fn with_termination(mut self, on: bool) -> Self {
         self.termination = on;
+        self
+    }
+
+    /// Applies the environment's [`Env::project_predicted`] to every predicted observation, so
+    /// that entries the system ties together (the arm's end effector and its joint angles) stay
+    /// consistent along the rollout (off by default: the model's raw predictions).
+    pub fn with_projection(mut self, on: bool) -> Self {
+        self.projection = on;
         self
     }
 
@@ -149,7 +160,9 @@ impl Evaluator for ModelEvaluator<'_> {
         let mut tr = Trajectories::empty(env, n, p);
         tr.params.copy_from_slice(params);
         let mut fin = vec![0.0; n * o];
-        rollout(
+        let project = |o: &mut [f64]| env.project_predicted(o);
+        let project: Option<crate::model::Projection> = if self.projection { Some(&project) } else { None };
+        rollout_projected(
             self.model,
             &ctrl,
             params,
@@ -159,6 +172,7 @@ impl Evaluator for ModelEvaluator<'_> {
             seed,
             &mut fin,
             Some(&mut tr.states),
+            project,
         );
         self.model_steps += (n * h) as u64;
         // The actions the controllers took along the predicted states (clipped, as applied).
@@ -190,7 +204,18 @@ impl Evaluator for ModelEvaluator<'_> {
             let mut data = vec![0.0; m * n * d];
             for (k, mm) in self.members.iter().enumerate() {
                 let mut f = vec![0.0; n * o];
-                rollout(mm, &ctrl, params, &init, h, Propagation::Mean, seed, &mut f, None);
+                rollout_projected(
+                    mm,
+                    &ctrl,
+                    params,
+                    &init,
+                    h,
+                    Propagation::Mean,
+                    seed,
+                    &mut f,
+                    None,
+                    project,
+                );
                 for i in 0..n {
                     let bd = &mut data[(k * n + i) * d..(k * n + i + 1) * d];
                     env.descriptor(&f[i * o..(i + 1) * o], bd);
@@ -248,6 +273,52 @@ mod tests {
         assert_eq!(fin, &tr.states[bad * o..(bad + 1) * o]);
         assert!(tr.states[(bad + 1) * o..].iter().all(|x| x.is_nan()));
         assert!(tr.actions[bad * env.act_dim()..].iter().all(|x| x.is_nan()));
+    }
+
+    #[test]
+    fn projected_rollouts_keep_the_end_effector_on_the_angles() {
+        let env = crate::env::make("redundant_arm").unwrap();
+        let init = crate::init::make("random-actions", &Default::default()).unwrap();
+        let tr = init.gather(env.as_ref(), 4, 1).unwrap();
+        let mut data = crate::data::Transitions::new(env.obs_dim(), env.act_dim());
+        data.extend_from(&tr);
+        let cfg = crate::model::TrainConfig {
+            members: 2,
+            hidden: vec![16, 16],
+            max_epochs: Some(3),
+            ..Default::default()
+        };
+        let model =
+            crate::model::train(&data, env.name(), &cfg.check().unwrap(), 0, None, &mut |_| {}).unwrap();
+        let p = Controller::new(env.obs_dim(), env.act_dim()).n_params();
+        let params: Vec<f64> = (0..3 * p)
+            .map(|i| ((i * 7919) % 1000) as f64 / 100.0 - 5.0)
+            .collect();
+        let n = env.obs_dim() - 2;
+        let mut gap = [0.0f64; 2];
+        for (k, on) in [false, true].into_iter().enumerate() {
+            let mut ev = ModelEvaluator::new(
+                &model,
+                env.as_ref(),
+                Propagation::Mean,
+                Aggregation::MeanPrediction,
+                0,
+            )
+            .unwrap()
+            .with_projection(on);
+            let r = ev.evaluate(&params).unwrap().trajectories;
+            for st in r.states.chunks_exact(n + 2).skip(1) {
+                let mut q = st.to_vec();
+                env.project_predicted(&mut q);
+                gap[k] = gap[k].max((q[n] - st[n]).abs().max((q[n + 1] - st[n + 1]).abs()));
+            }
+        }
+        assert!(
+            gap[0] > 1e-6,
+            "raw predictions drift off the kinematics: {}",
+            gap[0]
+        );
+        assert!(gap[1] < 1e-15, "projected: {}", gap[1]);
     }
 
     #[test]
