@@ -289,8 +289,13 @@ impl RunProgress for Bars {
     fn iteration(&mut self, m: &experiment::IterationMetrics) {
         self.bar.finish_and_clear();
         if !self.quiet {
+            let test = if m.test_bd_error_median.is_finite() {
+                format!(", on the test set {:.4}", m.test_bd_error_median)
+            } else {
+                String::new()
+            };
             eprintln!(
-                "iteration {}: {} real evaluations, real archive {} (coverage {:.3}), descriptor error median {:.4}",
+                "iteration {}: {} real evaluations, real archive {} (coverage {:.3}), descriptor error median {:.4}{test}",
                 m.iteration,
                 m.real_evaluations,
                 m.real_archive_size,
@@ -352,6 +357,18 @@ pub fn run(a: RunArgs, quiet: bool) -> Result<()> {
                 "  prediction error {:>4}: mean {:.5} ± {:.5} (median {:.5})",
                 h.horizon, h.mean, h.std, h.median
             );
+        }
+        if summary.final_test_bd_error_median.is_finite() {
+            eprintln!(
+                "  fixed test set: descriptor error median {:.4}",
+                summary.final_test_bd_error_median
+            );
+            for h in &summary.final_test_prediction_errors {
+                eprintln!(
+                    "  test prediction error {:>4}: mean {:.5} ± {:.5} (median {:.5})",
+                    h.horizon, h.mean, h.std, h.median
+                );
+            }
         }
         let d = dir.display();
         eprintln!("  {d}/config.toml       resolved configuration");

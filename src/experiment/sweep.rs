@@ -234,6 +234,17 @@ impl Sweep {
                 ));
             }
         };
+        // A run's fixed test set, like the sweep's own files, is relative to the sweep file.
+        if let Some(toml::Value::Table(ev)) = base.get_mut("eval")
+            && let Some(toml::Value::String(t)) = ev.get_mut("test")
+            && Path::new(t.as_str()).is_relative()
+        {
+            let joined = dir.join(t.as_str());
+            *t = std::path::absolute(&joined)
+                .unwrap_or(joined)
+                .display()
+                .to_string();
+        }
         // The base must be a valid run configuration by itself.
         let base_cfg: RunConfig = toml::Value::Table(base.clone())
             .try_into()
