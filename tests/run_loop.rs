@@ -142,6 +142,13 @@ fn a_small_run_writes_every_output_with_consistent_metrics() {
     let model = mbns::model::EnsembleModel::load(out.join("model.mbns")).unwrap();
     assert_eq!(model.env, "redundant_arm");
     assert_eq!(model.members(), 3);
+
+    // Running again into the same folder replaces the run, to the same results.
+    let first = std::fs::read(out.join("summary.json")).unwrap();
+    let o = mbns(&["run", s(&cfg), "--out", s(&out), "--quiet"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read(out.join("summary.json")).unwrap(), first);
+    assert_eq!(metrics_without_times(&out), m);
 }
 
 #[test]

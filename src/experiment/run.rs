@@ -295,6 +295,11 @@ pub fn run(
         dir: dir.to_path_buf(),
     };
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    // A fresh run into a folder that held one replaces it: its checkpoints must not be resumed.
+    let ckpts = dir.join("checkpoints");
+    if !resume && ckpts.exists() {
+        std::fs::remove_dir_all(&ckpts).map_err(|e| Error::io(&ckpts, e))?;
+    }
     std::fs::write(dir.join("config.toml"), c.to_toml())
         .map_err(|e| Error::io(dir.join("config.toml"), e))?;
 
@@ -587,6 +592,9 @@ fn save_checkpoint(paths: &RunPaths, st: &State) -> Result<()> {
     )
     .map_err(|e| Error::io(t, e))?;
     let dst = paths.ckpt(st.done);
+    if dst.exists() {
+        std::fs::remove_dir_all(&dst).map_err(|e| Error::io(&dst, e))?;
+    }
     let kept = tmp.keep();
     std::fs::rename(&kept, &dst).map_err(|e| Error::io(&dst, e))?;
     // Older checkpoints are superseded.
