@@ -170,6 +170,20 @@ impl RunPaths {
     }
 }
 
+/// Euclidean distance between the rows of two `n × d` descriptor arrays.
+fn bd_distances(a: &[f64], b: &[f64], d: usize) -> Vec<f64> {
+    a.chunks_exact(d)
+        .zip(b.chunks_exact(d))
+        .map(|(x, y)| {
+            x.iter()
+                .zip(y)
+                .map(|(p, q)| (p - q) * (p - q))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect()
+}
+
 fn quartiles(xs: &[f64]) -> (f64, f64, f64) {
     if xs.is_empty() {
         return (f64::NAN, f64::NAN, f64::NAN);
@@ -243,17 +257,7 @@ fn test_metrics(
         .with_termination(c.loop_.model_termination)
         .with_projection(c.loop_.model_projection);
     let pred = ev.evaluate(&test.traj.params)?.trajectories;
-    let d = env.bd_dim();
-    let err: Vec<f64> = (0..test.traj.n)
-        .map(|i| {
-            pred.bd_of(i)
-                .iter()
-                .zip(&test.bd[i * d..(i + 1) * d])
-                .map(|(a, b)| (a - b) * (a - b))
-                .sum::<f64>()
-                .sqrt()
-        })
-        .collect();
+    let err = bd_distances(&pred.bd, &test.bd, env.bd_dim());
     let cl = ModelClosedLoop::new(model, c.loop_.propagation, seed ^ 0x5eed);
     let pe = summaries(&prediction_errors(&cl, &test.traj, &c.eval.horizons)?.horizons);
     Ok((quartiles(&err), pe))
@@ -371,17 +375,7 @@ pub fn run(
 
         // Metrics of this iteration, against the real archive before it grows.
         let d = env.bd_dim();
-        let bd_err: Vec<f64> = (0..real.n)
-            .map(|i| {
-                chosen
-                    .bd_of(i)
-                    .iter()
-                    .zip(real.bd_of(i))
-                    .map(|(a, b)| (a - b) * (a - b))
-                    .sum::<f64>()
-                    .sqrt()
-            })
-            .collect();
+        let bd_err = bd_distances(&chosen.bd, &real.bd, d);
         let (q1, med, q3) = quartiles(&bd_err);
         let grid = CoverageGrid::new(env.bd_bounds(), grid_cells);
         let held: std::collections::HashSet<usize> =
