@@ -77,7 +77,7 @@ fn refinement_lowers_the_descriptor_error_at_equal_budget() {
 }
 
 #[test]
-#[ignore = "about 7 minutes on 2 cores"]
+#[ignore = "about 5 minutes on 2 cores"]
 fn refinement_lowers_the_descriptor_error_over_eight_seeds() {
     compare(0..8);
 }

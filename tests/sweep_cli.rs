@@ -326,6 +326,8 @@ k = 4
 iterations = 1
 transfer = "most-novel"
 n_transfer = 4
+[eval]
+test = "../../archives/redundant_arm_no_walls/archive.npz"
 [sweep]
 envs = ["redundant_arm_no_walls"]
 inits = ["random-actions", "random-policies"]
@@ -336,12 +338,22 @@ full_loop = true
 n = 5
 generations = 2
 "#;
-    let cfg = write_cfg(t, "loop.toml", text);
+    // The base's fixed test set is relative to the sweep file.
+    let sub = t.join("a/b");
+    std::fs::create_dir_all(&sub).unwrap();
+    let archives = Path::new(env!("CARGO_MANIFEST_DIR")).join("archives");
+    std::os::unix::fs::symlink(&archives, t.join("archives")).unwrap();
+    let cfg = write_cfg(&sub, "loop.toml", text);
     let out = t.join("l");
     let csv = sweep_and_report(&cfg, &out, &[]);
     assert_eq!(csv.lines().count(), 1 + 4 * 3);
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("Final real-archive coverage"), "{md}");
+    assert!(
+        md.contains("descriptor error of the transferred individuals"),
+        "{md}"
+    );
+    assert!(md.contains("descriptor error on the fixed test set"), "{md}");
     for name in ["coverage", "archives", "descriptors", "actions", "error_along"] {
         check_png(&out.join(format!("plots/redundant_arm_no_walls_{name}.png")));
     }
@@ -353,6 +365,14 @@ generations = 2
     let l = &r["full_loop"];
     assert_eq!(l["real_evaluations"].as_array().unwrap().len(), 2, "{l}");
     assert!(!l["archive_bd"].as_array().unwrap().is_empty());
+    for key in ["bd_error_median", "test_bd_error_median"] {
+        let v = l[key].as_array().unwrap();
+        assert_eq!(v.len(), 2, "{key}: {l}");
+        assert!(
+            v.iter().all(|x| x.as_f64().is_some_and(|x| x >= 0.0)),
+            "{key}: {l}"
+        );
+    }
 }
 
 #[test]

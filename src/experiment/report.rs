@@ -279,24 +279,39 @@ pub fn report_md(info: &SweepInfo, cells: &[CellResult]) -> String {
             out.push('\n');
         }
         if info.full_loop {
-            out.push_str("\nFinal real-archive coverage (mean over repetitions):\n\n| budget |");
-            for i in &inits {
-                let _ = write!(out, " {i} |");
-            }
-            out.push_str("\n|---:|");
-            out.push_str(&"---|".repeat(inits.len()));
-            out.push('\n');
-            for &b in &info.episodes {
-                let _ = write!(out, "| {b} |");
-                for i in &inits {
-                    let v: Vec<f64> = sel(i, b)
-                        .iter()
-                        .filter_map(|c| c.full_loop.as_ref()?.coverage.last().copied())
-                        .collect();
-                    let st = Stats::of(&v);
-                    let _ = write!(out, " {} |", fmt_pm(st.mean, st.std));
+            type Pick = fn(&super::sweep::LoopResult) -> Option<f64>;
+            let tables: [(&str, Pick); 3] = [
+                ("Final real-archive coverage", |l| l.coverage.last().copied()),
+                (
+                    "Final model-vs-real descriptor error of the transferred individuals (median)",
+                    |l| l.bd_error_median.last().copied(),
+                ),
+                (
+                    "Final model-vs-real descriptor error on the fixed test set (median)",
+                    |l| l.test_bd_error_median.last().copied(),
+                ),
+            ];
+            for (title, pick) in tables {
+                let finite = |c: &&CellResult| c.full_loop.as_ref().and_then(pick).filter(|x| x.is_finite());
+                if !cs.iter().any(|c| finite(c).is_some()) {
+                    continue;
                 }
+                let _ = write!(out, "\n{title} (mean over repetitions):\n\n| budget |");
+                for i in &inits {
+                    let _ = write!(out, " {i} |");
+                }
+                out.push_str("\n|---:|");
+                out.push_str(&"---|".repeat(inits.len()));
                 out.push('\n');
+                for &b in &info.episodes {
+                    let _ = write!(out, "| {b} |");
+                    for i in &inits {
+                        let v: Vec<f64> = sel(i, b).iter().filter_map(|c| finite(c)).collect();
+                        let st = Stats::of(&v);
+                        let _ = write!(out, " {} |", fmt_pm(st.mean, st.std));
+                    }
+                    out.push('\n');
+                }
             }
         }
         let stem = file_stem(&env, &label);

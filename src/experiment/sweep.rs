@@ -558,6 +558,12 @@ pub struct LoopResult {
     pub real_evaluations: Vec<usize>,
     /// Real-archive coverage after each iteration.
     pub coverage: Vec<f64>,
+    /// Model-vs-real descriptor error (median) of each iteration's transferred individuals.
+    #[serde(default, with = "super::nullable::vec")]
+    pub bd_error_median: Vec<f64>,
+    /// The same on the run's fixed test set (`eval.test`; NaN without one).
+    #[serde(default, with = "super::nullable::vec")]
+    pub test_bd_error_median: Vec<f64>,
     pub bd_dim: usize,
     /// Final real archive descriptors, `n × bd_dim`.
     #[serde(with = "super::nullable::vec")]
@@ -820,16 +826,21 @@ fn read_loop(run_dir: &Path, env: &dyn Env) -> Result<LoopResult> {
     let text = std::fs::read_to_string(&mp).map_err(|e| Error::io(&mp, e))?;
     let mut real_evaluations = vec![];
     let mut coverage = vec![];
+    let (mut bd_error_median, mut test_bd_error_median) = (vec![], vec![]);
     for line in text.lines().filter(|l| !l.trim().is_empty()) {
         let m: super::IterationMetrics =
             serde_json::from_str(line).map_err(|e| Error::bad_file(&mp, e.to_string()))?;
         real_evaluations.push(m.real_evaluations);
         coverage.push(m.real_archive_coverage);
+        bd_error_median.push(m.bd_error_median);
+        test_bd_error_median.push(m.test_bd_error_median);
     }
     let (_, bd) = Npz::read(run_dir.join("archive.npz"))?.floats("bd")?;
     Ok(LoopResult {
         real_evaluations,
         coverage,
+        bd_error_median,
+        test_bd_error_median,
         bd_dim: env.bd_dim(),
         archive_bd: bd,
     })
