@@ -306,7 +306,7 @@ pub fn report_md(info: &SweepInfo, cells: &[CellResult]) -> String {
                 for &b in &info.episodes {
                     let _ = write!(out, "| {b} |");
                     for i in &inits {
-                        let v: Vec<f64> = sel(i, b).iter().filter_map(|c| finite(c)).collect();
+                        let v: Vec<f64> = sel(i, b).iter().filter_map(&finite).collect();
                         let st = Stats::of(&v);
                         let _ = write!(out, " {} |", fmt_pm(st.mean, st.std));
                     }
