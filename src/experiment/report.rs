@@ -177,6 +177,30 @@ fn file_stem(env: &str, label: &str) -> String {
     s.trim_end_matches('_').to_string()
 }
 
+/// A markdown table, one row per budget and one column per initializer, after a title line.
+fn budget_table(
+    out: &mut String,
+    title: &str,
+    inits: &[&String],
+    budgets: &[usize],
+    cell: impl Fn(&str, usize) -> String,
+) {
+    let _ = write!(out, "\n{title}:\n\n| budget |");
+    for i in inits {
+        let _ = write!(out, " {i} |");
+    }
+    out.push_str("\n|---:|");
+    out.push_str(&"---|".repeat(inits.len()));
+    out.push('\n');
+    for &b in budgets {
+        let _ = write!(out, "| {b} |");
+        for i in inits {
+            let _ = write!(out, " {} |", cell(i, b));
+        }
+        out.push('\n');
+    }
+}
+
 /// Full-horizon errors pooled over cells.
 fn full_values(cs: &[&CellResult]) -> Vec<f64> {
     cs.iter()
@@ -258,26 +282,20 @@ pub fn report_md(info: &SweepInfo, cells: &[CellResult]) -> String {
                 out.push('\n');
             }
         }
-        out.push_str("\nMedian full-horizon error over trajectories and repetitions:\n\n| budget |");
-        for i in &inits {
-            let _ = write!(out, " {i} |");
-        }
-        out.push_str("\n|---:|");
-        out.push_str(&"---|".repeat(inits.len()));
-        out.push('\n');
-        for &b in &info.episodes {
-            let _ = write!(out, "| {b} |");
-            for i in &inits {
+        budget_table(
+            &mut out,
+            "Median full-horizon error over trajectories and repetitions",
+            &inits,
+            &info.episodes,
+            |i, b| {
                 let s = sel(i, b);
-                let txt = if s.is_empty() {
+                if s.is_empty() {
                     "—".into()
                 } else {
                     sig(Stats::of(&full_values(&s)).median)
-                };
-                let _ = write!(out, " {txt} |");
-            }
-            out.push('\n');
-        }
+                }
+            },
+        );
         if info.full_loop {
             type Pick = fn(&super::sweep::LoopResult) -> Option<f64>;
             let tables: [(&str, Pick); 3] = [
@@ -296,22 +314,17 @@ pub fn report_md(info: &SweepInfo, cells: &[CellResult]) -> String {
                 if !cs.iter().any(|c| finite(c).is_some()) {
                     continue;
                 }
-                let _ = write!(out, "\n{title} (mean over repetitions):\n\n| budget |");
-                for i in &inits {
-                    let _ = write!(out, " {i} |");
-                }
-                out.push_str("\n|---:|");
-                out.push_str(&"---|".repeat(inits.len()));
-                out.push('\n');
-                for &b in &info.episodes {
-                    let _ = write!(out, "| {b} |");
-                    for i in &inits {
+                budget_table(
+                    &mut out,
+                    &format!("{title} (mean over repetitions)"),
+                    &inits,
+                    &info.episodes,
+                    |i, b| {
                         let v: Vec<f64> = sel(i, b).iter().filter_map(&finite).collect();
                         let st = Stats::of(&v);
-                        let _ = write!(out, " {} |", fmt_pm(st.mean, st.std));
-                    }
-                    out.push('\n');
-                }
+                        fmt_pm(st.mean, st.std)
+                    },
+                );
             }
         }
         let stem = file_stem(&env, &label);
