@@ -303,8 +303,26 @@ fn emit_slurm_writes_an_array_script() {
         script.contains("--shard \"${SLURM_ARRAY_TASK_ID}/4\""),
         "{script}"
     );
-    assert!(script.contains("mbns report"), "{script}");
+    assert!(script.contains("report"), "{script}");
+    // The script names this binary by path: a job's PATH need not hold `mbns`.
+    let bin = std::fs::canonicalize(env!("CARGO_BIN_EXE_mbns")).unwrap();
+    assert!(script.contains(&format!("MBNS='{}'", bin.display())), "{script}");
     assert!(!out.join("cells").exists(), "emitting runs nothing");
+    // Or the binary given.
+    let o2 = tmp.path().join("s2");
+    ok(&mbns(&[
+        "sweep",
+        s(&cfg),
+        "--out",
+        s(&o2),
+        "--emit-slurm",
+        "2",
+        "--mbns-binary",
+        s(&cfg),
+    ]));
+    let script = std::fs::read_to_string(o2.join("sweep.sbatch")).unwrap();
+    let c = std::fs::canonicalize(&cfg).unwrap();
+    assert!(script.contains(&format!("MBNS='{}'", c.display())), "{script}");
 }
 
 #[test]

@@ -24,6 +24,9 @@ pub struct SweepArgs {
     /// Write a Slurm array script of N shards (`DIR/sweep.sbatch`) instead of running.
     #[arg(long, value_name = "N")]
     emit_slurm: Option<usize>,
+    /// The `mbns` binary the emitted Slurm script runs (default: this one, by its absolute path).
+    #[arg(long, value_name = "PATH", requires = "emit_slurm")]
+    mbns_binary: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -75,7 +78,11 @@ pub fn sweep(a: SweepArgs, quiet: bool) -> Result<()> {
         let cfg = std::fs::canonicalize(&a.config).unwrap_or(a.config.clone());
         let out = std::fs::canonicalize(&dir).unwrap_or(dir.clone());
         let p = dir.join("sweep.sbatch");
-        let text = sweep::slurm_script(&cfg, &out, n);
+        let bin = match &a.mbns_binary {
+            Some(b) => std::fs::canonicalize(b).with_context(|| format!("--mbns-binary {}", b.display()))?,
+            None => std::env::current_exe().context("locating the running mbns binary")?,
+        };
+        let text = sweep::slurm_script(&bin, &cfg, &out, n);
         crate::data::npz::write_atomic(&p, |w| std::io::Write::write_all(w, text.as_bytes()))?;
         eprintln!(
             "{} cells in {n} shards → {}\nsubmit: sbatch {}\nthen, when every task has finished: mbns report {}",

@@ -993,9 +993,19 @@ pub fn run(
     })
 }
 
+/// Quotes `s` for a POSIX shell (single quotes; embedded quotes closed, escaped and reopened).
+fn shell_quote(s: &str) -> String {
+    format!("'{}'", s.replace('\'', "'\\''"))
+}
+
 /// Writes a Slurm array script for `shards` shards of the sweep `config` into `out`.
-pub fn slurm_script(config: &Path, out_dir: &Path, shards: usize) -> String {
-    let cfg = config.display();
+///
+/// The script names the `mbns` binary by its path (`binary`), so it runs as emitted on a cluster
+/// whose job environment does not have `mbns` on its `PATH`.
+pub fn slurm_script(binary: &Path, config: &Path, out_dir: &Path, shards: usize) -> String {
+    let bin = shell_quote(&binary.display().to_string());
+    let cfg = shell_quote(&config.display().to_string());
+    let out_q = shell_quote(&out_dir.display().to_string());
     let out = out_dir.display();
     format!(
         "#!/bin/bash\n\
@@ -1007,8 +1017,9 @@ pub fn slurm_script(config: &Path, out_dir: &Path, shards: usize) -> String {
          # Each array task runs every {shards}-th cell; finished cells are skipped on resubmission.\n\
          set -euo pipefail\n\
          export RAYON_NUM_THREADS=${{SLURM_CPUS_PER_TASK:-2}}\n\
-         mbns sweep '{cfg}' --out '{out}' --shard \"${{SLURM_ARRAY_TASK_ID}}/{shards}\" --quiet\n\
-         # When every task has finished: mbns report '{out}'\n",
+         MBNS={bin}\n\
+         \"$MBNS\" sweep {cfg} --out {out_q} --shard \"${{SLURM_ARRAY_TASK_ID}}/{shards}\" --quiet\n\
+         # When every task has finished: {bin} report {out_q}\n",
         last = shards - 1,
     )
 }
@@ -1074,6 +1085,22 @@ mod tests {
             vec![0],
             "duplicates once"
         );
+    }
+
+    #[test]
+    fn slurm_script_names_its_binary_and_quotes_paths() {
+        let t = slurm_script(
+            Path::new("/opt/it's/mbns"),
+            Path::new("/a b/s.toml"),
+            Path::new("/o"),
+            3,
+        );
+        assert!(t.contains("MBNS='/opt/it'\\''s/mbns'\n"), "{t}");
+        assert!(
+            t.contains("\"$MBNS\" sweep '/a b/s.toml' --out '/o' --shard \"${SLURM_ARRAY_TASK_ID}/3\""),
+            "{t}"
+        );
+        assert!(t.contains("#SBATCH --array=0-2\n"), "{t}");
     }
 
     #[test]
