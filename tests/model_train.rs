@@ -1,7 +1,7 @@
 //! Training, determinism, the model file and propagation, on a small synthetic system.
 
 use mbns::data::Transitions;
-use mbns::model::{EnsembleModel, Propagation, Propagator, TrainConfig, rollout};
+use mbns::model::{EnsembleModel, Propagation, Propagator, RolloutSpec, TrainConfig, rollout};
 use mbns::policy::Controller;
 use mbns::rng::{rng, task_rng};
 use rand::RngExt;
@@ -139,12 +139,7 @@ fn bit_identical_with_one_and_two_threads() {
             let mut fin = vec![0.0; np * O];
             rollout(
                 &m,
-                &ctrl,
-                &params,
-                &init,
-                20,
-                Propagation::Sample,
-                4,
+                &RolloutSpec::new(&ctrl, &params, &init, 20).with_mode(Propagation::Sample, 4),
                 &mut fin,
                 None,
             );
@@ -396,12 +391,7 @@ fn rollout_matches_stepping_by_hand() {
     let mut traj = vec![0.0; n * (h + 1) * O];
     rollout(
         &model,
-        &ctrl,
-        &params,
-        &init,
-        h,
-        Propagation::Mean,
-        0,
+        &RolloutSpec::new(&ctrl, &params, &init, h).with_mode(Propagation::Mean, 0),
         &mut fin,
         Some(&mut traj),
     );
@@ -431,12 +421,7 @@ fn rollout_matches_stepping_by_hand() {
     let mut fin_t = vec![0.0; O];
     rollout(
         &model,
-        &ctrl,
-        &params[..ctrl.n_params()],
-        &init[..O],
-        h,
-        Propagation::Tsinf,
-        3,
+        &RolloutSpec::new(&ctrl, &params[..ctrl.n_params()], &init[..O], h).with_mode(Propagation::Tsinf, 3),
         &mut fin_t,
         None,
     );
@@ -556,37 +541,38 @@ fn a_particle_rollout_depends_only_on_its_index_and_seed() {
     let init: Vec<f64> = (0..n * O).map(|_| r.random_range(-1.0..1.0)).collect();
     for mode in [Propagation::Sample, Propagation::Ts1, Propagation::Tsinf] {
         let mut full = vec![0.0; n * O];
-        rollout(&model, &ctrl, &params, &init, h, mode, 21, &mut full, None);
+        rollout(
+            &model,
+            &RolloutSpec::new(&ctrl, &params, &init, h).with_mode(mode, 21),
+            &mut full,
+            None,
+        );
         // 130 crosses a block boundary; the first 40 rows take the row-major path alone and
         // the feature-major path in the full batch.
         for k in [130, 40] {
             let mut part = vec![0.0; k * O];
             rollout(
                 &model,
-                &ctrl,
-                &params[..k * ctrl.n_params()],
-                &init[..k * O],
-                h,
-                mode,
-                21,
+                &RolloutSpec::new(&ctrl, &params[..k * ctrl.n_params()], &init[..k * O], h)
+                    .with_mode(mode, 21),
                 &mut part,
                 None,
             );
             assert!(part == full[..k * O], "{mode:?} {k}");
         }
         let mut other = vec![0.0; n * O];
-        rollout(&model, &ctrl, &params, &init, h, mode, 22, &mut other, None);
+        rollout(
+            &model,
+            &RolloutSpec::new(&ctrl, &params, &init, h).with_mode(mode, 22),
+            &mut other,
+            None,
+        );
         assert!(other != full, "{mode:?}: the seed matters");
     }
     let mut full = vec![0.0; n * O];
     rollout(
         &model,
-        &ctrl,
-        &params,
-        &init,
-        h,
-        Propagation::Mean,
-        0,
+        &RolloutSpec::new(&ctrl, &params, &init, h).with_mode(Propagation::Mean, 0),
         &mut full,
         None,
     );
@@ -594,12 +580,8 @@ fn a_particle_rollout_depends_only_on_its_index_and_seed() {
     let k = 40;
     rollout(
         &model,
-        &ctrl,
-        &params[..k * ctrl.n_params()],
-        &init[..k * O],
-        h,
-        Propagation::Mean,
-        0,
+        &RolloutSpec::new(&ctrl, &params[..k * ctrl.n_params()], &init[..k * O], h)
+            .with_mode(Propagation::Mean, 0),
         &mut part,
         None,
     );

@@ -226,10 +226,16 @@ pub fn ns(a: NsArgs, quiet: bool) -> Result<()> {
                 .as_ref()
                 .map(|p| p.display().to_string())
                 .unwrap_or_default();
-            let mut ev = ns::ModelEvaluator::new(m, env.as_ref(), mode, checked.novelty_aggregation, a.seed)
-                .with_context(|| path)?
-                .with_termination(a.model_termination)
-                .with_projection(a.model_projection);
+            let mut ev = crate::model::ModelEvaluator::new(
+                m,
+                env.as_ref(),
+                mode,
+                checked.novelty_aggregation != ns::Aggregation::MeanPrediction,
+                a.seed,
+            )
+            .with_context(|| path)?
+            .with_termination(a.model_termination)
+            .with_projection(a.model_projection);
             ns::run(env.as_ref(), &mut ev, &cfg, a.seed, &mut tick)?
         }
         None => {

@@ -47,17 +47,8 @@ impl ClosedLoop for ModelClosedLoop<'_> {
     fn rollout(&self, params: &[f64], init: &[f64], steps: usize, traj: &mut [f64]) {
         let ctrl = Controller::new(self.model.obs_dim, self.model.act_dim);
         let mut fin = vec![0.0; init.len()];
-        crate::model::rollout(
-            self.model,
-            &ctrl,
-            params,
-            init,
-            steps,
-            self.mode,
-            self.seed,
-            &mut fin,
-            Some(traj),
-        );
+        let spec = crate::model::RolloutSpec::new(&ctrl, params, init, steps).with_mode(self.mode, self.seed);
+        crate::model::rollout(self.model, &spec, &mut fin, Some(traj));
     }
 }
 

@@ -17,8 +17,8 @@ use crate::data::npz::{Array, Npz, write_npz};
 use crate::data::{TestTrajectories, Transitions, read_transitions, transition_arrays};
 use crate::env::Env;
 use crate::eval::{ModelClosedLoop, prediction_errors};
-use crate::model::{EnsembleModel, Propagator, train};
-use crate::ns::{Aggregation, CoverageGrid, Evaluator, ModelEvaluator, NsResult, traj::append_rows};
+use crate::model::{EnsembleModel, ModelEvaluator, Propagator, train};
+use crate::ns::{Aggregation, CoverageGrid, Evaluator, NsResult, traj::append_rows};
 use crate::policy::{Trajectories, rollout};
 use crate::rng::derive_seed;
 use crate::{Error, Result};
@@ -253,7 +253,7 @@ fn test_metrics(
 ) -> Result<((f64, f64, f64), Vec<HorizonSummary>)> {
     let c = &cfg.cfg;
     let seed = derive_seed(derive_seed(c.seed, STREAM_TEST), k as u64);
-    let mut ev = ModelEvaluator::new(model, env, c.loop_.propagation, Aggregation::MeanPrediction, seed)?
+    let mut ev = ModelEvaluator::new(model, env, c.loop_.propagation, false, seed)?
         .with_termination(c.loop_.model_termination)
         .with_projection(c.loop_.model_projection);
     let pred = ev.evaluate(&test.traj.params)?.trajectories;
@@ -332,7 +332,7 @@ pub fn run(
             &st.model,
             env,
             c.loop_.propagation,
-            c.ns.novelty_aggregation,
+            c.ns.novelty_aggregation != Aggregation::MeanPrediction,
             seed_model,
         )?
         .with_termination(c.loop_.model_termination)

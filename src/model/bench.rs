@@ -13,7 +13,7 @@ use serde::Serialize;
 use super::EnsembleModel;
 use super::network::{Arch, Ensemble};
 use super::normalizer::Normalizer;
-use super::propagate::{Propagation, rollout};
+use super::propagate::{Propagation, RolloutSpec, rollout};
 use super::train::{Rows, Stepper, TrainConfig, TrainSummary};
 use crate::policy::{Controller, PARAM_BOUNDS};
 use crate::rng::task_rng;
@@ -266,17 +266,9 @@ impl RolloutHarness {
 
     /// One rollout of every controller; returns the final states.
     pub fn run(&mut self) -> &[f64] {
-        rollout(
-            &self.model,
-            &self.ctrl,
-            &self.params,
-            &self.init,
-            self.horizon,
-            Propagation::Mean,
-            5,
-            &mut self.fin,
-            None,
-        );
+        let spec = RolloutSpec::new(&self.ctrl, &self.params, &self.init, self.horizon)
+            .with_mode(Propagation::Mean, 5);
+        rollout(&self.model, &spec, &mut self.fin, None);
         &self.fin
     }
 

@@ -5,12 +5,13 @@
 //! the [`Normalizer`] and the [`Ensemble`] and returns an [`EnsembleModel`]. States leave through
 //! [`propagate`] in f64: [`Propagator`] (batched one-step prediction in any [`Propagation`] mode,
 //! disagreement) and [`rollout()`] (closed-loop rollouts of controllers, the hot loop of Novelty
-//! Search on the model). [`EnsembleModel::save`] / [`EnsembleModel::load`] handle the model file
+//! Search on the model). [`ModelEvaluator`] is the model as an environment: it answers the same
+//! [`Evaluator`](crate::policy::Evaluator) calls as the real system. [`EnsembleModel::save`] / [`EnsembleModel::load`] handle the model file
 //! ([`io`]). [`mod@bench`] has the benchmark entry points.
 //!
 //! ```no_run
 //! # fn demo(data: &mbns::data::Transitions) -> mbns::Result<()> {
-//! use mbns::model::{EnsembleModel, Propagation, TrainConfig, rollout, train};
+//! use mbns::model::{EnsembleModel, RolloutSpec, TrainConfig, rollout, train};
 //! let cfg = TrainConfig::default().check()?;
 //! let model = train(data, "redundant_arm", &cfg, 0, None, &mut |e| {
 //!     eprintln!("epoch {} holdout {:.4}", e.epoch, e.holdout_loss)
@@ -20,7 +21,7 @@
 //! let ctrl = mbns::policy::Controller::new(model.obs_dim, model.act_dim);
 //! # let (params, init) = (vec![0.0; ctrl.n_params()], vec![0.0; model.obs_dim]);
 //! let mut fin = vec![0.0; init.len()];
-//! rollout(&model, &ctrl, &params, &init, 250, Propagation::Mean, 1, &mut fin, None);
+//! rollout(&model, &RolloutSpec::new(&ctrl, &params, &init, 250), &mut fin, None);
 //! # Ok(()) }
 //! ```
 //!
@@ -29,6 +30,7 @@
 //! are bit-identical for any number of threads.
 
 pub mod bench;
+pub mod evaluator;
 pub mod io;
 pub mod network;
 pub mod normalizer;
@@ -36,9 +38,10 @@ pub mod propagate;
 mod simd;
 pub mod train;
 
+pub use evaluator::ModelEvaluator;
 pub use network::{Arch, Ensemble, LogStdBounds};
 pub use normalizer::Normalizer;
-pub use propagate::{Projection, Propagation, Propagator, rollout, rollout_projected};
+pub use propagate::{Projection, Propagation, Propagator, RolloutSpec, rollout};
 pub use train::{CheckedTrainConfig, EpochStats, TrainConfig, TrainSummary, train};
 
 /// A trained model: network, normaliser, and how it was made.

@@ -463,10 +463,59 @@ impl<'m> Propagator<'m> {
     }
 }
 
-/// Closed-loop rollouts of `N` controllers on the model: row `i` of `params (N × n_params)` runs
-/// from row `i` of `init (N × obs)` for `horizon` steps; actions are clipped to `[-1, 1]` as the
-/// real environments do. Writes the final states into `final_obs (N × obs)` and, if given, every
-/// state into `traj (N × (horizon + 1) × obs)`.
+/// A predicted observation's repair, applied in place after every model step (see
+/// [`crate::env::Env::project_predicted`]).
+pub type Projection<'a> = &'a (dyn Fn(&mut [f64]) + Sync);
+
+/// What a batch of closed-loop rollouts on the model runs: `N` controllers, row `i` of
+/// `params (N × n_params)` from row `i` of `init (N × obs)`, for `horizon` steps.
+#[derive(Clone, Copy)]
+pub struct RolloutSpec<'a> {
+    /// The controllers' shape (must match the model's dimensions).
+    pub ctrl: &'a Controller,
+    /// `N × n_params` controller parameters.
+    pub params: &'a [f64],
+    /// `N × obs` start states.
+    pub init: &'a [f64],
+    /// Steps per rollout.
+    pub horizon: usize,
+    /// How the next state is drawn from the members.
+    pub mode: Propagation,
+    /// Seed of the stochastic modes; particle `i` uses `task_rng(seed, i)`.
+    pub seed: u64,
+    /// Applied to every row's predicted observation after each step, before the controllers
+    /// see it (`None`: the model's raw predictions).
+    pub project: Option<Projection<'a>>,
+}
+
+impl<'a> RolloutSpec<'a> {
+    /// Rollouts in `mean` mode, seed 0, without projection.
+    pub fn new(ctrl: &'a Controller, params: &'a [f64], init: &'a [f64], horizon: usize) -> Self {
+        Self {
+            ctrl,
+            params,
+            init,
+            horizon,
+            mode: Propagation::Mean,
+            seed: 0,
+            project: None,
+        }
+    }
+
+    /// The same rollouts in propagation `mode` with `seed`.
+    pub fn with_mode(self, mode: Propagation, seed: u64) -> Self {
+        Self { mode, seed, ..self }
+    }
+
+    /// The same rollouts with `project` applied after every step.
+    pub fn with_projection(self, project: Option<Projection<'a>>) -> Self {
+        Self { project, ..self }
+    }
+}
+
+/// Closed-loop rollouts of the controllers of `spec` on the model; actions are clipped to
+/// `[-1, 1]` as the real environments do. Writes the final states into `final_obs (N × obs)` and,
+/// if given, every state into `traj (N × (horizon + 1) × obs)`.
 ///
 /// Particle `i` draws its randomness (its `tsinf` member, `ts1` members, `sample` noise) from
 /// `task_rng(seed, i)` alone, so its rollout does not depend on the other rows. Each step runs
@@ -476,44 +525,17 @@ impl<'m> Propagator<'m> {
 ///
 /// # Panics
 /// If the slices' lengths disagree with `N`, the controller and the model.
-#[allow(clippy::too_many_arguments)]
 #[track_caller]
-pub fn rollout(
-    model: &EnsembleModel,
-    ctrl: &Controller,
-    params: &[f64],
-    init: &[f64],
-    horizon: usize,
-    mode: Propagation,
-    seed: u64,
-    final_obs: &mut [f64],
-    traj: Option<&mut [f64]>,
-) {
-    rollout_projected(
-        model, ctrl, params, init, horizon, mode, seed, final_obs, traj, None,
-    );
-}
-
-/// A predicted observation's repair, applied in place after every model step (see
-/// [`crate::env::Env::project_predicted`]).
-pub type Projection<'a> = &'a (dyn Fn(&mut [f64]) + Sync);
-
-/// [`rollout()`], with `project` applied to every row's predicted observation after each step,
-/// before the controllers see it.
-#[allow(clippy::too_many_arguments)]
-#[track_caller]
-pub fn rollout_projected(
-    model: &EnsembleModel,
-    ctrl: &Controller,
-    params: &[f64],
-    init: &[f64],
-    horizon: usize,
-    mode: Propagation,
-    seed: u64,
-    final_obs: &mut [f64],
-    traj: Option<&mut [f64]>,
-    project: Option<Projection>,
-) {
+pub fn rollout(model: &EnsembleModel, spec: &RolloutSpec, final_obs: &mut [f64], traj: Option<&mut [f64]>) {
+    let RolloutSpec {
+        ctrl,
+        params,
+        init,
+        horizon,
+        mode,
+        seed,
+        project,
+    } = *spec;
     let (o, a, np) = (model.obs_dim, model.act_dim, ctrl.n_params());
     assert_eq!((ctrl.obs_dim, ctrl.act_dim), (o, a));
     let n = init.len() / o;

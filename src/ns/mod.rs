@@ -6,7 +6,8 @@
 //! evaluated descriptor), which [`write_outputs`] writes to a directory.
 //!
 //! Kept apart as in pyribs: [`archive`] decides who is stored, [`novelty`] scores, [`emitter`]
-//! makes offspring, [`evaluator`] runs them, [`search`] owns the loop.
+//! makes offspring, an [`Evaluator`] (defined in [`crate::policy`], so that the model can
+//! implement it as [`crate::model::ModelEvaluator`]) runs them, [`search`] owns the loop.
 //!
 //! ```no_run
 //! use mbns::ns::{EnvEvaluator, NsConfig, run, write_outputs};
@@ -19,17 +20,14 @@
 
 pub mod archive;
 pub mod emitter;
-pub mod evaluator;
-pub mod model_evaluator;
 pub mod novelty;
 pub mod output;
 pub mod search;
 pub mod traj;
 
+pub use crate::policy::evaluator::{EnvEvaluator, Evaluation, Evaluator, MemberDescriptors};
 pub use archive::{AddStrategy, Archive};
 pub use emitter::{Emitter, Mutation};
-pub use evaluator::{EnvEvaluator, Evaluation, Evaluator, MemberDescriptors};
-pub use model_evaluator::ModelEvaluator;
 pub use novelty::Aggregation;
 pub use output::write_outputs;
 pub use search::{

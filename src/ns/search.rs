@@ -19,11 +19,11 @@ use serde::{Deserialize, Serialize};
 
 use super::archive::{AddStrategy, Archive};
 use super::emitter::{Emitter, Mutation};
-use super::evaluator::{EnvEvaluator, Evaluation, Evaluator};
 use super::novelty::{Aggregation, novelty, novelty_members};
 use super::traj::{empty_like, gather2_into};
 use crate::env::Env;
 use crate::policy::{Controller, PARAM_BOUNDS, Trajectories};
+use crate::policy::{EnvEvaluator, Evaluation, Evaluator};
 use crate::rng::{derive_seed, task_rng};
 use crate::{Error, Result};
 use rand::RngExt;

@@ -4,8 +4,10 @@
 //! Parameters are one flat vector: `W0 (obs×10)`, `W1 (10×10)`, `W2 (10×act)`, all row-major and
 //! applied as `x @ W`, then `b0 (10)`, `b1 (10)`, `b2 (act)`.
 
+pub mod evaluator;
 pub mod rollout;
 
+pub use evaluator::{EnvEvaluator, Evaluation, Evaluator, MemberDescriptors};
 pub use rollout::{Trajectories, rollout, rollout_actions};
 
 /// Width of both hidden layers.

@@ -1,14 +1,16 @@
 //! Evaluators: who answers "what does this batch of controllers do?".
 //!
-//! The search hands a whole offspring batch (`n × P` parameters) to an [`Evaluator`] and gets back
-//! the trajectories in the rollout layout, each row with its behaviour descriptor. It never knows
-//! whether the real environment ([`EnvEvaluator`]) or a learned model answers. A model evaluator
-//! with an ensemble may also return one descriptor per member ([`MemberDescriptors`]), which the
-//! novelty can aggregate (see [`crate::ns::novelty::Aggregation`]).
+//! A caller (Novelty Search, the experiment engine) hands a whole batch (`n × P` parameters) to an
+//! [`Evaluator`] and gets back the trajectories in the rollout layout, each row with its behaviour
+//! descriptor. It never knows whether the real environment ([`EnvEvaluator`]) or a learned model
+//! (`model::ModelEvaluator`, the model as an environment) answers. A model evaluator with an
+//! ensemble may also return one descriptor per member ([`MemberDescriptors`]), which the novelty
+//! can aggregate. The trait lives here, right above the environments, so that every layer that
+//! implements or calls it sits below or at its callers.
 
+use super::{Controller, Trajectories, rollout};
 use crate::Result;
 use crate::env::Env;
-use crate::policy::{Controller, Trajectories, rollout};
 
 /// Per-member behaviour descriptors: `data` is `(members, n, bd_dim)` row-major.
 #[derive(Debug, Clone, PartialEq)]

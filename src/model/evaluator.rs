@@ -1,4 +1,5 @@
-//! Evaluation on the learned model: the whole offspring batch advances together through the
+//! The model as an environment (as mbrl-lib's `ModelEnv`): [`ModelEvaluator`] answers the same
+//! [`Evaluator`] calls as the real system, on the learned model. The whole batch advances together through the
 //! ensemble (one matmul per layer per step for all offspring × members), controllers batched too.
 //!
 //! Rollouts run the full horizon from the environment's reset state; the descriptor is the
@@ -7,11 +8,9 @@
 
 use rayon::prelude::*;
 
-use super::evaluator::{Evaluation, Evaluator, MemberDescriptors};
-use super::novelty::Aggregation;
+use super::{Ensemble, EnsembleModel, Propagation, RolloutSpec, rollout};
 use crate::env::Env;
-use crate::model::{Ensemble, EnsembleModel, Propagation, rollout_projected};
-use crate::policy::{Controller, Trajectories};
+use crate::policy::{Controller, Evaluation, Evaluator, MemberDescriptors, Trajectories};
 use crate::rng::derive_seed;
 use crate::{Error, Result};
 
@@ -33,13 +32,14 @@ pub struct ModelEvaluator<'a> {
 }
 
 impl<'a> ModelEvaluator<'a> {
-    /// An evaluator on `model`, trained for `env` (checked). With an aggregation other than
-    /// `mean-prediction`, each member is also rolled out alone for its own descriptors.
+    /// An evaluator on `model`, trained for `env` (checked). With `per_member`, each member is
+    /// also rolled out alone for its own descriptors ([`Evaluation::members`]), for a novelty
+    /// that aggregates over members.
     pub fn new(
         model: &'a EnsembleModel,
         env: &'a dyn Env,
         mode: Propagation,
-        aggregation: Aggregation,
+        per_member: bool,
         seed: u64,
     ) -> Result<Self> {
         if model.env != env.name() || model.obs_dim != env.obs_dim() || model.act_dim != env.act_dim() {
@@ -56,7 +56,7 @@ impl<'a> ModelEvaluator<'a> {
                 ),
             ));
         }
-        let members = if aggregation == Aggregation::MeanPrediction {
+        let members = if !per_member {
             vec![]
         } else {
             (0..model.members()).map(|m| single_member(model, m)).collect()
@@ -162,18 +162,10 @@ impl Evaluator for ModelEvaluator<'_> {
         let mut fin = vec![0.0; n * o];
         let project = |o: &mut [f64]| env.project_predicted(o);
         let project: Option<crate::model::Projection> = if self.projection { Some(&project) } else { None };
-        rollout_projected(
-            self.model,
-            &ctrl,
-            params,
-            &init,
-            h,
-            self.mode,
-            seed,
-            &mut fin,
-            Some(&mut tr.states),
-            project,
-        );
+        let spec = RolloutSpec::new(&ctrl, params, &init, h)
+            .with_mode(self.mode, seed)
+            .with_projection(project);
+        rollout(self.model, &spec, &mut fin, Some(&mut tr.states));
         self.model_steps += (n * h) as u64;
         // The actions the controllers took along the predicted states (clipped, as applied).
         tr.actions
@@ -204,18 +196,7 @@ impl Evaluator for ModelEvaluator<'_> {
             let mut data = vec![0.0; m * n * d];
             for (k, mm) in self.members.iter().enumerate() {
                 let mut f = vec![0.0; n * o];
-                rollout_projected(
-                    mm,
-                    &ctrl,
-                    params,
-                    &init,
-                    h,
-                    Propagation::Mean,
-                    seed,
-                    &mut f,
-                    None,
-                    project,
-                );
+                rollout(mm, &spec.with_mode(Propagation::Mean, seed), &mut f, None);
                 for i in 0..n {
                     let bd = &mut data[(k * n + i) * d..(k * n + i + 1) * d];
                     env.descriptor(&f[i * o..(i + 1) * o], bd);
@@ -297,15 +278,9 @@ mod tests {
         let n = env.obs_dim() - 2;
         let mut gap = [0.0f64; 2];
         for (k, on) in [false, true].into_iter().enumerate() {
-            let mut ev = ModelEvaluator::new(
-                &model,
-                env.as_ref(),
-                Propagation::Mean,
-                Aggregation::MeanPrediction,
-                0,
-            )
-            .unwrap()
-            .with_projection(on);
+            let mut ev = ModelEvaluator::new(&model, env.as_ref(), Propagation::Mean, false, 0)
+                .unwrap()
+                .with_projection(on);
             let r = ev.evaluate(&params).unwrap().trajectories;
             for st in r.states.chunks_exact(n + 2).skip(1) {
                 let mut q = st.to_vec();
