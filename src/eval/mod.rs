@@ -10,6 +10,8 @@
 //!
 //! All start states of all trajectories go through the model as one batch per step.
 
+pub mod coverage;
+
 use crate::data::TestTrajectories;
 use crate::policy::Controller;
 use crate::{Error, Result};
