@@ -25,6 +25,7 @@ pub mod novelty;
 pub mod output;
 pub mod search;
 pub mod traj;
+pub mod transfer_select;
 
 pub use archive::{AddStrategy, Archive};
 pub use emitter::{Emitter, Mutation};
