@@ -24,6 +24,7 @@ pub mod novelty;
 pub mod output;
 pub mod search;
 pub mod traj;
+pub mod transfer_select;
 
 pub use crate::policy::evaluator::{EnvEvaluator, Evaluation, Evaluator, MemberDescriptors};
 pub use archive::{AddStrategy, Archive};
