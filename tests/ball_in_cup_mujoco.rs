@@ -4,11 +4,17 @@
 //! `tests/fixtures/bic_actions.npz` (random actions held 5 steps), written by
 //! `tools/record_bic_fixtures.py` (see its docstring to rerun). Every trajectory is replayed open
 //! loop from its recorded actions, and the controller set also closed loop from its parameters.
+//! The fixtures read the observation as the study did (`site_xpos` right after `mj_step`: the
+//! positions before the last substep of the env step, the velocities after it).
 //!
-//! Asserted per trajectory: max abs difference over every observation value <= 1e-6 up to the
-//! first step with a contact (the whole trajectory when there is none), <= 1e-3 over the whole
-//! trajectory, and the same termination step. Run with `--nocapture` to see the worst
+//! Asserted per trajectory: max abs difference over every observation value <= 1e-12 up to the
+//! first step with a contact (the whole trajectory when there is none), <= 1e-9 over the whole
+//! trajectory, and the same termination (catch) step. Run with `--nocapture` to see the worst
 //! differences per kind.
+//!
+//! `larger_recorded_set` (ignored) runs the same checks on a set recorded elsewhere, e.g. with a
+//! new seed: `python3 tools/record_bic_fixtures.py --seed 7 --out DIR ...`, then
+//! `MBNS_BIC_FIXTURES=DIR cargo test --release --test ball_in_cup_mujoco -- --ignored --nocapture`.
 
 use std::path::{Path, PathBuf};
 
@@ -19,20 +25,12 @@ use mbns::policy::rollout::run_episode;
 
 const OBS: usize = 6;
 const ACT: usize = 3;
-const PREFIX_TOL: f64 = 1e-6;
-const WHOLE_TOL: f64 = 1e-3;
+const PREFIX_TOL: f64 = 1e-12;
+const WHOLE_TOL: f64 = 1e-9;
 
-/// `tests/fixtures/<name>`, or `$MBNS_BIC_FIXTURES/<name>` when set (to check larger sets
-/// recorded with `tools/record_bic_fixtures.py --out DIR`; a file missing there is skipped).
-fn fixture(name: &str) -> Option<PathBuf> {
-    match std::env::var_os("MBNS_BIC_FIXTURES") {
-        Some(dir) => Some(PathBuf::from(dir).join(name)).filter(|p| p.exists()),
-        None => Some(
-            Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("tests/fixtures")
-                .join(name),
-        ),
-    }
+/// The committed fixtures, `tests/fixtures`.
+fn committed() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
 }
 
 /// The arrays of one fixture file.
@@ -64,9 +62,8 @@ fn read<T: npyz::Deserialize>(
     )
 }
 
-fn load(name: &str) -> Option<Fixture> {
-    let path = fixture(name)?;
-    let mut npz = npyz::npz::NpzArchive::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+fn load(path: &Path) -> Fixture {
+    let mut npz = npyz::npz::NpzArchive::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (shape, obs) = read::<f64>(&mut npz, "obs");
     assert_eq!(shape[1..], [HORIZON as u64 + 1, OBS as u64]);
     let n = shape[0] as usize;
@@ -84,7 +81,7 @@ fn load(name: &str) -> Option<Fixture> {
         .map(|a| a.into_vec::<f64>().expect("params"));
     assert_eq!(actions.len(), n * HORIZON * ACT);
     assert_eq!(ncon.len(), n * HORIZON * FRAME_SKIP);
-    Some(Fixture {
+    Fixture {
         n,
         obs,
         actions,
@@ -95,7 +92,7 @@ fn load(name: &str) -> Option<Fixture> {
         qpos,
         qvel,
         params,
-    })
+    }
 }
 
 /// Worst differences of one kind of replay, with the trajectory they come from.
@@ -265,32 +262,63 @@ fn report(label: &str, w: &Worst) {
     );
 }
 
-#[test]
-fn random_controllers_match_mujoco() {
-    let Some(f) = load("bic_policies.npz") else { return };
-    println!("bic_policies.npz: {}", describe(&f));
+fn check_policies(path: &Path) {
+    let f = load(path);
+    println!("{}: {}", path.display(), describe(&f));
     let cl = closed_loop(&f, "policies closed loop");
     report("policies, closed loop", &cl);
     let ol = open_loop(&f, "policies open loop");
     report("policies, open loop", &ol);
 }
 
-#[test]
-fn random_actions_match_mujoco() {
-    let Some(f) = load("bic_actions.npz") else { return };
-    println!("bic_actions.npz: {}", describe(&f));
+fn check_actions(path: &Path) {
+    let f = load(path);
+    println!("{}: {}", path.display(), describe(&f));
     let ol = open_loop(&f, "random actions");
     report("random actions, open loop", &ol);
+}
+
+#[test]
+fn random_controllers_match_mujoco() {
+    check_policies(&committed().join("bic_policies.npz"));
+}
+
+#[test]
+fn random_actions_match_mujoco() {
+    check_actions(&committed().join("bic_actions.npz"));
 }
 
 /// Physics-level runs with up to 6 simultaneous contacts (`bic_multicontact.npz`): every mj_step
 /// of MuJoCo redone by the port from the same initial state, same controls.
 #[test]
 fn multiple_contacts_match_mujoco() {
-    let Some(path) = fixture("bic_multicontact.npz") else {
-        return;
-    };
-    let mut npz = npyz::npz::NpzArchive::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    check_multicontact(&committed().join("bic_multicontact.npz"));
+}
+
+/// The same checks on the files of `$MBNS_BIC_FIXTURES` (a set recorded with
+/// `tools/record_bic_fixtures.py --seed S --out DIR`); a file missing there is skipped, but at
+/// least one must be present.
+#[test]
+#[ignore = "needs MBNS_BIC_FIXTURES=DIR, a set recorded by tools/record_bic_fixtures.py"]
+fn larger_recorded_set() {
+    let dir = PathBuf::from(std::env::var_os("MBNS_BIC_FIXTURES").expect("set MBNS_BIC_FIXTURES=DIR"));
+    let mut found = 0;
+    for (name, check) in [
+        ("bic_policies.npz", check_policies as fn(&Path)),
+        ("bic_actions.npz", check_actions),
+        ("bic_multicontact.npz", check_multicontact),
+    ] {
+        let path = dir.join(name);
+        if path.exists() {
+            check(&path);
+            found += 1;
+        }
+    }
+    assert!(found > 0, "no fixture file in {}", dir.display());
+}
+
+fn check_multicontact(path: &Path) {
+    let mut npz = npyz::npz::NpzArchive::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (shape, qpos) = read::<f64>(&mut npz, "qpos");
     let (n, steps) = (shape[0] as usize, shape[1] as usize);
     let (_, qvel) = read::<f64>(&mut npz, "qvel");
@@ -330,5 +358,5 @@ fn multiple_contacts_match_mujoco() {
          up to {max_con} contacts; Newton iterations equal to MuJoCo's in {iter_same}/{contact_steps} contact steps"
     );
     assert!(max_con >= 3);
-    assert!(worst <= PREFIX_TOL, "{worst:e}");
+    assert!(worst <= WHOLE_TOL, "{worst:e}");
 }

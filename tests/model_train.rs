@@ -465,6 +465,8 @@ fn step_cap_early_stopping_and_last_weights() {
         max_steps: 20,
         max_epochs: None,
         restore_best: false,
+        // One training's stopping rules: no retraining for a holdout loss >= 0.
+        retrain_until_negative_holdout: false,
         ..small_config()
     }
     .check()
@@ -481,6 +483,7 @@ fn step_cap_early_stopping_and_last_weights() {
         min_rel_improvement: 1e9,
         patience: 3,
         max_epochs: None,
+        retrain_until_negative_holdout: false,
         ..small_config()
     }
     .check()

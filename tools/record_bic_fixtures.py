@@ -22,11 +22,22 @@ explicitly) and writes, overwriting:
 (`--only policies|actions|multicontact` records one of them; the climb for the random actions
 takes the longest; the whole script ran in about ten minutes here.)
 
+`--seed S` offsets every PCG64 seed below by S * 10_000_000, so a new seed draws controllers and
+actions nobody chose; with `--out DIR` and a larger `--per-outcome`, the ignored Rust test checks
+that set: `MBNS_BIC_FIXTURES=DIR cargo test --release --test ball_in_cup_mujoco -- --ignored`.
+
+The observation is read as the study's environment read it: `site_xpos`/`xpos` right after
+`mj_step`, without refreshing the kinematics. MuJoCo computes them at the start of `mj_step`,
+before integrating, so after an env step (two `mj_step`s) the observed positions are those after
+the first substep, the velocities those after the second. The reset observation is taken after
+`mj_forward` (current). Termination and the descriptor read this observation.
+
 The first two files hold N trajectories each, covering three outcomes, in this order: no
 contact with the cup ("free"), contact without catch ("contact"), caught (early termination,
 with or without touching the cup first); `--per-outcome` sets how many of each (default 2 2 2).
 - Controllers: the first candidates of each outcome in seed order, params drawn with
-  `np.random.Generator(PCG64(seed))`, seed = 0, 1, 2, ... (about 1 in 100 touches the cup).
+  `np.random.Generator(PCG64(seed))`, seed = 0, 1, 2, ... (plus the `--seed` offset; about
+  1 in 100 touches the cup).
 - Random actions: the contact-free ones are plain draws (PCG64(1_000_000 + seed)). Random
   actions held 5 steps essentially never reach the cup (none in 20000 draws, counted with the
   Rust port), so the others come from a hill climb over one held-action sequence per seed
@@ -35,7 +46,7 @@ with or without touching the cup first); `--per-outcome` sets how many of each (
 
 Arrays (NaN-padded after the last step reached, as `mbns rollout` writes):
 
-    obs        (N, 301, 6)  observation after each env step, reset observation first
+    obs        (N, 301, 6)  observation after each env step (read as above), reset observation first
     actions    (N, 300, 3)  the (clipped) action applied at each env step
     lengths    (N,)         env steps taken (< 300 means caught)
     qpos, qvel (N, 301, 6)  MuJoCo state after each env step
@@ -113,8 +124,10 @@ class Sim:
         self.ball = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_BODY, "ball")
 
     def obs(self):
-        """Target minus ball position (MuJoCo's own kinematics), cup minus ball velocity."""
-        mujoco.mj_kinematics(self.m, self.d)
+        """Target minus ball position, cup minus ball velocity, read as the study read them: the
+        positions from `site_xpos`/`xpos` as they stand (no `mj_kinematics` first). Right after
+        `mj_step` they are the kinematics MuJoCo computed at the start of that step, i.e. the
+        state before the last substep; the velocities are current."""
         d = self.d
         rel = d.site_xpos[self.target] - d.xpos[self.ball]
         vel = d.qvel[0:3] - d.qvel[3:6]
@@ -124,6 +137,7 @@ class Sim:
         """One episode; policy(t, obs) -> 3 floats. Returns a dict of padded arrays."""
         m, d = self.m, self.d
         mujoco.mj_resetData(m, d)
+        mujoco.mj_forward(m, d)  # the study's reset: the reset observation is current
         obs = np.full((HORIZON + 1, OBS), np.nan)
         actions = np.full((HORIZON, ACT), np.nan)
         qpos = np.full((HORIZON + 1, 6), np.nan)
@@ -253,27 +267,32 @@ def main():
                     help="trajectories kept per outcome, for each of the two sets")
     ap.add_argument("--max-candidates", type=int, default=20000)
     ap.add_argument("--climb-budget", type=int, default=3000)
+    ap.add_argument("--seed", type=int, default=0,
+                    help="base seed: every PCG64 seed below is offset by SEED * 10_000_000, so a "
+                         "new seed records controllers and actions nobody chose (default 0: the "
+                         "committed fixtures)")
     ap.add_argument("--only", choices=["policies", "actions", "multicontact"],
                     help="record one file only (the others are left as they are)")
     args = ap.parse_args()
     want = dict(zip(KINDS, args.per_outcome))
+    base = args.seed * 10_000_000
     os.makedirs(args.out, exist_ok=True)
     sim = Sim()
 
     def policy_candidate(seed):
-        rng = np.random.Generator(np.random.PCG64(seed))
+        rng = np.random.Generator(np.random.PCG64(base + seed))
         params = rng.uniform(-5.0, 5.0, NPARAMS)
         p = [float(x) for x in params]
         return (lambda t, o: act(p, o)), {"params": params}
 
     def actions_candidate(seed):
-        rng = np.random.Generator(np.random.PCG64(1_000_000 + seed))
+        rng = np.random.Generator(np.random.PCG64(base + 1_000_000 + seed))
         held = rng.uniform(-1.0, 1.0, (HORIZON // HOLD, ACT))
         seq = np.repeat(held, HOLD, axis=0)
-        return (lambda t, o: [float(x) for x in seq[t]]), {"seed": 1_000_000 + seed}
+        return (lambda t, o: [float(x) for x in seq[t]]), {"seed": base + 1_000_000 + seed}
 
     if args.only in (None, "multicontact"):
-        multicontact(sim, os.path.join(args.out, "bic_multicontact.npz"))
+        multicontact(sim, os.path.join(args.out, "bic_multicontact.npz"), base)
     if args.only in (None, "policies"):
         kept = select(sim, policy_candidate, want, args.max_candidates, "policies")
         save(os.path.join(args.out, "bic_policies.npz"), flatten(kept, want, "policies"), True)
@@ -288,11 +307,11 @@ def main():
     for seed in range(1000):
         if all(len(kept[k]) >= want[k] for k in KINDS):
             break
-        climb(sim, seed, kept, want, args.climb_budget, "actions")
+        climb(sim, base + seed, kept, want, args.climb_budget, "actions")
     save(os.path.join(args.out, "bic_actions.npz"), flatten(kept, want, "actions"), False)
 
 
-def multicontact(sim, path, scenarios=2, steps=300):
+def multicontact(sim, path, base, scenarios=2, steps=300):
     """Physics-level fixture for several simultaneous contacts, which random trajectories rarely
     reach: the ball dropped into the cup near the bottom's centre (where four capsules cross),
     with a random lateral offset and velocity, the cup driven by random controls held 10 mj_steps.
@@ -301,7 +320,7 @@ def multicontact(sim, path, scenarios=2, steps=300):
     m, d = sim.m, sim.d
     out = {k: [] for k in ["qpos0", "qvel0", "ctrl", "qpos", "qvel", "ncon", "nefc", "niter"]}
     for sc in range(scenarios):
-        rng = np.random.Generator(np.random.PCG64(3_000_000 + sc))
+        rng = np.random.Generator(np.random.PCG64(base + 3_000_000 + sc))
         rel = np.array([rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01),
                         -0.1 + 0.033 + rng.uniform(0.0, 0.01)])
         qpos0 = np.array([0.0, 0.0, 0.0, rel[0], rel[1], 0.6 + rel[2] - 0.2])

@@ -31,6 +31,12 @@ pub trait Env: Send + Sync {
     ///
     /// Also applied to predicted final states when the search runs on a learned model.
     fn descriptor(&self, final_obs: &[f64], bd: &mut [f64]);
+    /// Revision of the environment's behaviour: bumped whenever the same actions give other
+    /// observations (a fixed bug, a changed convention), so that data, models and checkpoints made
+    /// on an older revision can be told apart and refused. Default 1.
+    fn revision(&self) -> u32 {
+        1
+    }
     /// A fresh episode; call [`Episode::reset`] before stepping it.
     fn episode(&self) -> Box<dyn Episode + '_>;
     /// Whether the move from observation `prev` to `next` would end an episode of the real system,
@@ -146,6 +152,7 @@ mod tests {
             let env = (entry.make)();
             assert_eq!(env.name(), entry.name);
             assert!(env.obs_dim() > 0 && env.act_dim() > 0 && env.horizon() > 0);
+            assert!(env.revision() >= 1);
             for b in env.bd_bounds() {
                 assert!(b[0] < b[1]);
             }

@@ -142,6 +142,10 @@ pub fn random_model(obs_dim: usize, act_dim: usize, cfg: &TrainConfig) -> Ensemb
             train_loss: 0.0,
             holdout_loss: 0.0,
             member_holdout_loss: vec![],
+            attempts: 1,
+            kept_attempt: 0,
+            attempt_seed: 7,
+            attempt_holdout_losses: vec![],
         },
     }
 }

@@ -4,8 +4,9 @@
 //! - 8 bytes magic `MBNSMODL`;
 //! - u32 format version ([`FORMAT_VERSION`]);
 //! - u64 length of the JSON header, then the header (UTF-8): environment, dimensions,
-//!   architecture, log-std bounds, normaliser statistics, training config and summary, number of
-//!   weights and the FNV-1a 64 checksum of the weight bytes;
+//!   architecture, log-std bounds, normaliser statistics, training config and summary (with the
+//!   holdout loss of every training attempt and the kept one's seed), number of weights and the
+//!   FNV-1a 64 checksum of the weight bytes;
 //! - the weights: `n_params` f32, in the network's member-major layout.
 //!
 //! Written to a temporary file in the same directory, then renamed, so a crash never leaves a

@@ -61,6 +61,12 @@ pub struct TrainConfig {
     pub restore_best: bool,
     /// A standard deviation below this is replaced by 1 in the normaliser.
     pub std_floor: f64,
+    /// Retrain from a fresh initialisation, on the same data and holdout split, while the
+    /// holdout loss of the returned weights is >= 0: the study's script never kept such a model.
+    pub retrain_until_negative_holdout: bool,
+    /// Most training attempts under that rule (the study had no cap). When none reaches a
+    /// negative holdout loss, the attempt with the lowest one is kept.
+    pub max_train_attempts: usize,
 }
 
 impl Default for TrainConfig {
@@ -83,6 +89,8 @@ impl Default for TrainConfig {
             max_epochs: None,
             restore_best: true,
             std_floor: 1e-12,
+            retrain_until_negative_holdout: true,
+            max_train_attempts: 10,
         }
     }
 }
@@ -156,6 +164,9 @@ impl TrainConfig {
         if !(self.std_floor.is_finite() && self.std_floor >= 0.0) {
             return bad("std_floor", "must be finite and >= 0");
         }
+        if !(1..=1000).contains(&self.max_train_attempts) {
+            return bad("max_train_attempts", "must be in 1..=1000");
+        }
         Ok(CheckedTrainConfig(self.clone()))
     }
 
@@ -217,6 +228,34 @@ pub struct TrainSummary {
     pub holdout_loss: f64,
     /// Holdout loss of each member for the returned weights.
     pub member_holdout_loss: Vec<f64>,
+    /// Training attempts made (more than one when retrained for a holdout loss >= 0; see
+    /// [`TrainConfig::retrain_until_negative_holdout`]).
+    #[serde(default = "one")]
+    pub attempts: usize,
+    /// 0-based attempt whose weights were returned.
+    #[serde(default)]
+    pub kept_attempt: usize,
+    /// The seed of that attempt ([`attempt_seed`]).
+    #[serde(default)]
+    pub attempt_seed: u64,
+    /// Holdout loss of each attempt's weights, in order (`holdout_loss` is the kept one's).
+    #[serde(default)]
+    pub attempt_holdout_losses: Vec<f64>,
+}
+
+fn one() -> usize {
+    1
+}
+
+/// Seed of training attempt `k` of a training seeded with `seed`: the seed itself for the first
+/// attempt (so a model that needs no retraining is the one a single training gives), then one
+/// derived from `(seed, k)` on a stream of its own.
+pub fn attempt_seed(seed: u64, k: usize) -> u64 {
+    if k == 0 {
+        seed
+    } else {
+        derive_seed(derive_seed(seed, 3), k as u64)
+    }
 }
 
 /// Normalised f32 rows: inputs `(n × in_dim)`, targets `(n × obs_dim)`.
@@ -456,7 +495,12 @@ fn gather_rows(data: &Transitions, norm: &Normalizer, idx: &[usize]) -> Rows {
 /// Trains an ensemble on `data` for environment `env`.
 ///
 /// `init`, if given, warm-starts from that model's weights (same architecture required); the
-/// normaliser is always refitted on `data`. `progress` is called after every epoch.
+/// normaliser is always refitted on `data`. `progress` is called after every epoch (of every
+/// attempt).
+///
+/// With `retrain_until_negative_holdout` (the default, the study's rule), a training whose
+/// holdout loss is >= 0 is redone from a fresh initialisation seeded by [`attempt_seed`], on the
+/// same split, up to `max_train_attempts` times; the summary records every attempt.
 ///
 /// Errors: non-finite data (naming the array, row and column), too few transitions for a
 /// holdout set, an `init` of another shape, or a loss that becomes NaN/inf (naming the epoch).
@@ -481,36 +525,111 @@ pub fn train(
     let bounds = cfg.bounds();
     let norm = Normalizer::fit(data, cfg.std_floor);
 
-    let mut net = match init {
-        Some(m) => {
-            if m.net.arch != arch {
-                return Err(Error::invalid(
-                    "warm start",
-                    format!(
-                        "the initial model's architecture {:?} differs from {:?}",
-                        m.net.arch, arch
-                    ),
-                ));
-            }
-            m.net.clone()
-        }
-        None => {
-            let mut rngs: Vec<Rng> = (0..arch.members as u64)
-                .map(|m| task_rng(derive_seed(seed, 0), m))
-                .collect();
-            Ensemble::init(arch.clone(), &mut rngs)
-        }
-    };
-
     let mut perm: Vec<usize> = (0..n_all).collect();
     perm.shuffle(&mut rng(derive_seed(seed, 2)));
     let train_rows = gather_rows(data, &norm, &perm[..n_train]);
     let hold_rows = gather_rows(data, &norm, &perm[n_train..]);
+    if let Some(m) = init
+        && m.net.arch != arch
+    {
+        return Err(Error::invalid(
+            "warm start",
+            format!(
+                "the initial model's architecture {:?} differs from {:?}",
+                m.net.arch, arch
+            ),
+        ));
+    }
 
-    let mut stepper = Stepper::new(&arch, cfg, seed);
+    // The study's rule: fresh initialisations until the holdout loss is negative (capped); the
+    // split above is the same for every attempt.
+    let max_attempts = if cfg.retrain_until_negative_holdout {
+        cfg.max_train_attempts
+    } else {
+        1
+    };
+    let mut kept: Option<(usize, Attempt)> = None;
+    let mut losses = Vec::new();
+    for k in 0..max_attempts {
+        let s = attempt_seed(seed, k);
+        let net = match init {
+            Some(m) if k == 0 => m.net.clone(),
+            _ => {
+                let mut rngs: Vec<Rng> = (0..arch.members as u64)
+                    .map(|m| task_rng(derive_seed(s, 0), m))
+                    .collect();
+                Ensemble::init(arch.clone(), &mut rngs)
+            }
+        };
+        let at = train_attempt(net, &arch, cfg, s, &train_rows, &hold_rows, progress)?;
+        losses.push(at.holdout_loss);
+        let done = at.holdout_loss < 0.0;
+        // Keeps the lowest holdout loss (the first on ties; NaN never replaces a number).
+        if kept
+            .as_ref()
+            .is_none_or(|(_, b)| at.holdout_loss < b.holdout_loss)
+        {
+            kept = Some((k, at));
+        }
+        if done {
+            break;
+        }
+    }
+    let (k, at) = kept.expect("at least one attempt");
+    Ok(EnsembleModel {
+        env: env.to_string(),
+        obs_dim: o,
+        act_dim: a,
+        net: at.net,
+        norm,
+        bounds,
+        config: cfg.0.clone(),
+        summary: TrainSummary {
+            seed,
+            n_transitions: n_all,
+            n_train,
+            n_holdout: n_all - n_train,
+            epochs: at.epochs,
+            steps: at.steps,
+            best_epoch: at.best_epoch,
+            train_loss: at.train_loss,
+            holdout_loss: at.holdout_loss,
+            member_holdout_loss: at.member_holdout_loss,
+            attempts: losses.len(),
+            kept_attempt: k,
+            attempt_seed: attempt_seed(seed, k),
+            attempt_holdout_losses: losses,
+        },
+    })
+}
+
+/// What one training attempt returned.
+struct Attempt {
+    net: Ensemble,
+    epochs: usize,
+    steps: usize,
+    best_epoch: usize,
+    train_loss: f64,
+    holdout_loss: f64,
+    member_holdout_loss: Vec<f64>,
+}
+
+/// One training from `net` with batches drawn from `seed`: epochs until the patience or a cap
+/// runs out, then the best (or last) weights.
+fn train_attempt(
+    mut net: Ensemble,
+    arch: &Arch,
+    cfg: &CheckedTrainConfig,
+    seed: u64,
+    train_rows: &Rows,
+    hold_rows: &Rows,
+    progress: &mut dyn FnMut(&EpochStats),
+) -> Result<Attempt> {
+    let n_train = train_rows.n;
+    let mut stepper = Stepper::new(arch, cfg, seed);
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
 
-    let mut member_best = stepper.loss(&net.params, &hold_rows);
+    let mut member_best = stepper.loss(&net.params, hold_rows);
     let mut best = mean(&member_best);
     let mut best_params = cfg.restore_best.then(|| net.params.clone());
     let (mut best_epoch, mut since, mut steps, mut epoch) = (0, 0, 0usize, 0usize);
@@ -518,7 +637,7 @@ pub fn train(
     let batches = n_train.div_ceil(cfg.batch_size);
     while steps < cfg.max_steps && cfg.max_epochs.is_none_or(|e| epoch < e) {
         let n_steps = batches.min(cfg.max_steps - steps);
-        let per_member = stepper.run(&mut net.params, &train_rows, Some(&hold_rows), steps, n_steps);
+        let per_member = stepper.run(&mut net.params, train_rows, Some(hold_rows), steps, n_steps);
         steps += n_steps;
         epoch += 1;
         train_loss = mean(&per_member.iter().map(|x| x.0).collect::<Vec<_>>());
@@ -559,30 +678,18 @@ pub fn train(
             (best, member_best)
         }
         None => {
-            let last = stepper.loss(&net.params, &hold_rows);
+            let last = stepper.loss(&net.params, hold_rows);
             (mean(&last), last)
         }
     };
-    Ok(EnsembleModel {
-        env: env.to_string(),
-        obs_dim: o,
-        act_dim: a,
+    Ok(Attempt {
         net,
-        norm,
-        bounds,
-        config: cfg.0.clone(),
-        summary: TrainSummary {
-            seed,
-            n_transitions: n_all,
-            n_train,
-            n_holdout: n_all - n_train,
-            epochs: epoch,
-            steps,
-            best_epoch: if cfg.restore_best { best_epoch } else { epoch },
-            train_loss,
-            holdout_loss,
-            member_holdout_loss,
-        },
+        epochs: epoch,
+        steps,
+        best_epoch: if cfg.restore_best { best_epoch } else { epoch },
+        train_loss,
+        holdout_loss,
+        member_holdout_loss,
     })
 }
 
@@ -613,5 +720,118 @@ mod tests {
         let c: TrainConfig = toml::from_str("members = 3\nhidden = [8]\nweight_decay = [0.0, 0.0]").unwrap();
         assert_eq!((c.members, c.batch_size), (3, 512));
         c.check().unwrap();
+    }
+
+    /// `n` transitions with 2-dim observations and 1-dim actions; the next observation is
+    /// `obs + 0.1 act` plus `noise` times an independent uniform draw.
+    fn synthetic(n: usize, noise: f64, seed: u64) -> Transitions {
+        let mut r = rng(seed);
+        let mut t = Transitions::new(2, 1);
+        for i in 0..n {
+            let (s, a): ([f64; 2], f64) = (
+                [r.random_range(-1.0..1.0), r.random_range(-1.0..1.0)],
+                r.random_range(-1.0..1.0),
+            );
+            t.obs.extend_from_slice(&s);
+            t.act.push(a);
+            for x in s {
+                t.next_obs.push(x + 0.1 * a + noise * r.random_range(-1.0..1.0));
+            }
+            t.episode.push(i as u64);
+            t.lengths.push(1);
+        }
+        t
+    }
+
+    fn tiny(attempts: usize, retrain: bool, epochs: usize) -> CheckedTrainConfig {
+        TrainConfig {
+            members: 2,
+            hidden: vec![16],
+            weight_decay: vec![0.0, 0.0],
+            batch_size: 32,
+            max_epochs: Some(epochs),
+            retrain_until_negative_holdout: retrain,
+            max_train_attempts: attempts,
+            ..Default::default()
+        }
+        .check()
+        .unwrap()
+    }
+
+    /// Unlearnable targets (independent noise, huge next to `0.1 act`): the holdout NLL (no
+    /// constants, about 1 per dimension at best) is never negative, so every attempt is made and
+    /// the lowest holdout loss is kept.
+    #[test]
+    fn retrains_while_the_holdout_loss_is_not_negative() {
+        let data = synthetic(400, 10.0, 5);
+        let m = train(&data, "noise", &tiny(3, true, 3), 9, None, &mut |_| {}).unwrap();
+        let s = &m.summary;
+        assert_eq!((s.attempts, s.attempt_holdout_losses.len()), (3, 3));
+        assert!(s.attempt_holdout_losses.iter().all(|&h| h >= 0.0), "{s:?}");
+        let min = s
+            .attempt_holdout_losses
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(s.holdout_loss, min);
+        assert_eq!(s.attempt_holdout_losses[s.kept_attempt], min);
+        assert_eq!(s.attempt_seed, attempt_seed(9, s.kept_attempt));
+        let l = &s.attempt_holdout_losses;
+        assert!(l[0] != l[1] && l[1] != l[2], "fresh initialisations: {l:?}");
+        // The first attempt is the training the rule switched off gives, bit for bit.
+        let single = train(&data, "noise", &tiny(3, false, 3), 9, None, &mut |_| {}).unwrap();
+        assert_eq!((single.summary.attempts, single.summary.kept_attempt), (1, 0));
+        assert_eq!(single.summary.attempt_holdout_losses, vec![l[0]]);
+        assert_eq!(single.summary.attempt_seed, 9);
+        if s.kept_attempt == 0 {
+            assert_eq!(single.net.params, m.net.params);
+        }
+        // And the model file carries the attempts.
+        let back = crate::model::io::from_bytes(&crate::model::io::to_bytes(&m)).unwrap();
+        assert_eq!(back.summary, m.summary);
+    }
+
+    /// A learnable system reaches a negative holdout loss at once: one attempt.
+    #[test]
+    fn stops_at_the_first_negative_holdout_loss() {
+        let data = synthetic(600, 0.0, 6);
+        let m = train(&data, "linear", &tiny(5, true, 40), 3, None, &mut |_| {}).unwrap();
+        let s = &m.summary;
+        assert!(s.holdout_loss < 0.0, "{s:?}");
+        assert_eq!(s.attempts, s.kept_attempt + 1);
+        assert_eq!(s.attempt_holdout_losses.last(), Some(&s.holdout_loss));
+        assert!(
+            s.attempt_holdout_losses[..s.kept_attempt]
+                .iter()
+                .all(|&h| h >= 0.0)
+        );
+    }
+
+    #[test]
+    fn retrain_keys() {
+        let c: TrainConfig =
+            toml::from_str("retrain_until_negative_holdout = false\nmax_train_attempts = 4").unwrap();
+        assert_eq!(
+            (c.retrain_until_negative_holdout, c.max_train_attempts),
+            (false, 4)
+        );
+        let d = TrainConfig::default();
+        assert_eq!(
+            (d.retrain_until_negative_holdout, d.max_train_attempts),
+            (true, 10)
+        );
+        let bad = TrainConfig {
+            max_train_attempts: 0,
+            ..Default::default()
+        };
+        assert!(
+            bad.check()
+                .unwrap_err()
+                .to_string()
+                .contains("max_train_attempts")
+        );
+        assert_ne!(attempt_seed(1, 1), attempt_seed(1, 2));
+        assert_ne!(attempt_seed(1, 1), attempt_seed(2, 1));
+        assert_eq!(attempt_seed(42, 0), 42);
     }
 }
