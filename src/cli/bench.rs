@@ -6,6 +6,8 @@ use std::time::Instant;
 use anyhow::Result;
 use rand::RngExt;
 
+use crate::model::Precision;
+use crate::model::kernels::peak::{PeakPath, measure};
 use crate::{env, policy, rng};
 
 #[derive(clap::Args, Debug)]
@@ -19,6 +21,9 @@ pub struct BenchArgs {
     /// Repeats; the median is reported.
     #[arg(long, default_value_t = 5)]
     repeats: usize,
+    /// Number format of the model's matmuls (train, rollout): f32 or bf16.
+    #[arg(long, default_value = "f32")]
+    precision: Precision,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -31,25 +36,79 @@ enum What {
     Rollout,
     /// Novelty Search on the real arm, 100 generations × 200 offspring.
     Ns,
+    /// The CPU's multiply-add limit per instruction path (f32 AVX2/AVX-512, bf16 AVX512-BF16 and
+    /// AMX where present), on 1 thread and on every thread of the pool.
+    Peak,
 }
 
 struct Line {
     name: String,
     value: f64,
     unit: &'static str,
+    /// A named choice instead of a number (the kernel path), printed in `value`'s place.
+    text: Option<String>,
+}
+
+impl Line {
+    fn num(name: String, value: f64, unit: &'static str) -> Self {
+        Self {
+            name,
+            value,
+            unit,
+            text: None,
+        }
+    }
 }
 
 fn emit(lines: &[Line], json: bool) {
     for l in lines {
-        if json {
-            println!(
+        match (&l.text, json) {
+            (Some(t), true) => println!(
+                "{}",
+                serde_json::json!({"name": l.name, "value": t, "unit": l.unit})
+            ),
+            (Some(t), false) => println!("{:<48} {:>14} {}", l.name, t, l.unit),
+            (None, true) => println!(
                 "{}",
                 serde_json::json!({"name": l.name, "value": l.value, "unit": l.unit})
-            );
-        } else {
-            println!("{:<48} {:>14.1} {}", l.name, l.value, l.unit);
+            ),
+            (None, false) => {
+                let prec = if l.unit == "fraction" { 3 } else { 1 };
+                println!("{:<48} {:>14.prec$} {}", l.name, l.value, l.unit)
+            }
         }
     }
+}
+
+/// The peak path that bounds `precision`'s kernels on this CPU, and its GFLOP/s on all pool
+/// threads (measured now, so that the fraction compares like with like on a shared machine).
+fn kernel_peak(precision: Precision) -> Option<(PeakPath, f64)> {
+    let order: &[PeakPath] = match precision {
+        Precision::F32 => &[PeakPath::F32Avx512, PeakPath::F32Avx2],
+        // The portable bf16 loops compute in f32.
+        Precision::Bf16 => &[PeakPath::Bf16Amx, PeakPath::F32Avx512, PeakPath::F32Avx2],
+    };
+    let path = order.iter().copied().find(|p| p.available())?;
+    measure(path, rayon::current_num_threads(), 0.05, 5).map(|p| (path, p.gflops))
+}
+
+/// The kernel path line and the peak it is measured against.
+fn kernel_lines(precision: Precision) -> (Vec<Line>, Option<f64>) {
+    let mut out = vec![Line {
+        name: "kernel".into(),
+        value: 0.0,
+        unit: "path",
+        text: Some(precision.kernel_name()),
+    }];
+    let peak = kernel_peak(precision);
+    if let Some((path, g)) = peak {
+        out.push(Line::num(
+            format!("peak.{}.{}t_gflops", path.name(), rayon::current_num_threads()),
+            g,
+            "GFLOP/s",
+        ));
+    }
+    (out, peak.map(|p| p.1))
 }
 
 /// Median of a sample (sorted copy; NaN-free input).
@@ -68,9 +127,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let repeats = a.repeats.max(1);
     let lines = match a.what {
         What::Env => bench_env(repeats)?,
-        What::Train => bench_train()?,
-        What::Rollout => bench_rollout()?,
+        What::Train => bench_train(a.precision)?,
+        What::Rollout => bench_rollout(a.precision)?,
         What::Ns => bench_ns(repeats)?,
+        What::Peak => bench_peak(repeats),
     };
     emit(&lines, a.json);
     Ok(())
@@ -107,11 +167,11 @@ fn bench_env(repeats: usize) -> Result<Vec<Line>> {
             }
             rates.push(steps as f64 / t0.elapsed().as_secs_f64());
         }
-        out.push(Line {
-            name: format!("{name}.env_steps_per_s"),
-            value: median(&rates),
-            unit: "steps/s",
-        });
+        out.push(Line::num(
+            format!("{name}.env_steps_per_s"),
+            median(&rates),
+            "steps/s",
+        ));
     }
     Ok(out)
 }
@@ -122,48 +182,65 @@ fn dims(name: &str) -> Result<(usize, usize)> {
 }
 
 /// Median training-step time and GFLOP/s of the default ensemble for each environment's dims.
-fn bench_train() -> Result<Vec<Line>> {
-    let mut out = vec![];
+fn bench_train(precision: Precision) -> Result<Vec<Line>> {
+    let (mut out, peak) = kernel_lines(precision);
+    let cfg = crate::model::TrainConfig {
+        precision,
+        ..Default::default()
+    };
     for name in ["redundant_arm", "ball_in_cup"] {
         let (o, a) = dims(name)?;
-        let b = crate::model::bench::train_step(o, a, &crate::model::TrainConfig::default(), 40);
-        out.push(Line {
-            name: format!("{name}.train_step_ms"),
-            value: b.median_ms,
-            unit: "ms",
-        });
-        out.push(Line {
-            name: format!("{name}.train_gflops"),
-            value: b.gflops,
-            unit: "GFLOP/s",
-        });
+        let b = crate::model::bench::train_step(o, a, &cfg, 40);
+        out.push(Line::num(format!("{name}.train_step_ms"), b.median_ms, "ms"));
+        out.push(Line::num(format!("{name}.train_gflops"), b.gflops, "GFLOP/s"));
+        if let Some(pk) = peak {
+            out.push(Line::num(
+                format!("{name}.train_peak_fraction"),
+                b.gflops / pk,
+                "fraction",
+            ));
+        }
         if let Some(g) = b.gflops_cpu {
-            out.push(Line {
-                name: format!("{name}.train_gflops_per_cpu"),
-                value: g,
-                unit: "GFLOP/s",
-            });
+            out.push(Line::num(format!("{name}.train_gflops_per_cpu"), g, "GFLOP/s"));
+            if let Some(pk) = peak {
+                out.push(Line::num(
+                    format!("{name}.train_per_cpu_peak_fraction"),
+                    g / pk,
+                    "fraction",
+                ));
+            }
         }
     }
     Ok(out)
 }
 
 /// Closed-loop policy-steps per second on the default ensemble's mean.
-fn bench_rollout() -> Result<Vec<Line>> {
-    let mut out = vec![];
+fn bench_rollout(precision: Precision) -> Result<Vec<Line>> {
+    let (mut out, peak) = kernel_lines(precision);
+    let cfg = crate::model::TrainConfig {
+        precision,
+        ..Default::default()
+    };
     for name in ["redundant_arm", "ball_in_cup"] {
         let (o, a) = dims(name)?;
-        let b = crate::model::bench::rollout_bench(o, a, &crate::model::TrainConfig::default(), 200, 100, 10);
-        out.push(Line {
-            name: format!("{name}.model_rollout_policy_steps_per_s"),
-            value: b.policy_steps_per_s,
-            unit: "policy-steps/s",
-        });
-        out.push(Line {
-            name: format!("{name}.model_rollout_gflops"),
-            value: b.model_gflops,
-            unit: "GFLOP/s",
-        });
+        let b = crate::model::bench::rollout_bench(o, a, &cfg, 200, 100, 10);
+        out.push(Line::num(
+            format!("{name}.model_rollout_policy_steps_per_s"),
+            b.policy_steps_per_s,
+            "policy-steps/s",
+        ));
+        out.push(Line::num(
+            format!("{name}.model_rollout_gflops"),
+            b.model_gflops,
+            "GFLOP/s",
+        ));
+        if let Some(pk) = peak {
+            out.push(Line::num(
+                format!("{name}.model_rollout_peak_fraction"),
+                b.model_gflops / pk,
+                "fraction",
+            ));
+        }
     }
     Ok(out)
 }
@@ -181,20 +258,30 @@ fn bench_ns(repeats: usize) -> Result<Vec<Line>> {
         nov.push(recs.iter().map(|g| g.novelty_seconds).sum::<f64>());
     }
     Ok(vec![
-        Line {
-            name: "redundant_arm.ns_100x200_s".into(),
-            value: median(&secs),
-            unit: "s",
-        },
-        Line {
-            name: "redundant_arm.ns_100x200_eval_s".into(),
-            value: median(&eval),
-            unit: "s",
-        },
-        Line {
-            name: "redundant_arm.ns_100x200_novelty_s".into(),
-            value: median(&nov),
-            unit: "s",
-        },
+        Line::num("redundant_arm.ns_100x200_s".into(), median(&secs), "s"),
+        Line::num("redundant_arm.ns_100x200_eval_s".into(), median(&eval), "s"),
+        Line::num("redundant_arm.ns_100x200_novelty_s".into(), median(&nov), "s"),
     ])
+}
+
+/// Peak GFLOP/s of every instruction path the CPU has, on 1 thread and on all pool threads.
+fn bench_peak(repeats: usize) -> Vec<Line> {
+    let all = rayon::current_num_threads();
+    let mut threads = vec![1];
+    if all > 1 {
+        threads.push(all);
+    }
+    let mut out = vec![];
+    for path in PeakPath::ALL {
+        for &t in &threads {
+            if let Some(p) = measure(path, t, 0.1, repeats) {
+                out.push(Line::num(
+                    format!("peak.{}.{}t_gflops", p.path, t),
+                    p.gflops,
+                    "GFLOP/s",
+                ));
+            }
+        }
+    }
+    out
 }

@@ -30,13 +30,14 @@
 
 pub mod bench;
 pub mod io;
+pub mod kernels;
 pub mod network;
 pub mod normalizer;
 pub mod propagate;
 mod simd;
 pub mod train;
 
-pub use network::{Arch, Ensemble, LogStdBounds};
+pub use network::{Arch, Ensemble, LogStdBounds, Precision};
 pub use normalizer::Normalizer;
 pub use propagate::{Projection, Propagation, Propagator, rollout, rollout_projected};
 pub use train::{CheckedTrainConfig, EpochStats, TrainConfig, TrainSummary, train};

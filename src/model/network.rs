@@ -13,7 +13,74 @@ use faer::{Accum, MatMut, MatRef, Par};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+use super::kernels::bf16::{self, Bf16Path};
 use super::simd;
+
+/// Number format of the ensemble's matmuls.
+///
+/// `Bf16` rounds the matmul operands (weights, activations, gradients) to bfloat16 and
+/// accumulates in f32; the parameters (master weights), Adam's moments, the loss and every
+/// elementwise step stay f32. Its results depend on the CPU's bf16 path (AMX tiles, or portable
+/// loops), not on the thread count.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    Bf16,
+}
+
+impl Precision {
+    /// The name used in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::F32 => "f32",
+            Self::Bf16 => "bf16",
+        }
+    }
+
+    /// Whether this is the default (f32): model files leave the key out then.
+    pub fn is_f32(&self) -> bool {
+        *self == Self::F32
+    }
+
+    /// The matmul path this precision runs on this CPU, for bench output.
+    pub fn kernel_name(self) -> String {
+        match self {
+            Self::F32 => format!("faer_f32_{}", f32_isa()),
+            Self::Bf16 => Bf16Path::detect().name().to_string(),
+        }
+    }
+}
+
+impl std::str::FromStr for Precision {
+    type Err = crate::Error;
+    fn from_str(s: &str) -> crate::Result<Self> {
+        match s {
+            "f32" => Ok(Self::F32),
+            "bf16" => Ok(Self::Bf16),
+            _ => Err(crate::Error::invalid(
+                format!("precision '{s}'"),
+                "expected f32 or bf16",
+            )),
+        }
+    }
+}
+
+/// The widest f32 instruction set faer's run-time dispatch finds on this CPU.
+fn f32_isa() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        if has!("avx512f") {
+            return "avx512";
+        }
+        if has!("avx2") && has!("fma") {
+            return "avx2";
+        }
+    }
+    "baseline"
+}
 
 /// Shape of an ensemble.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -252,6 +319,187 @@ pub struct MemberWork {
     /// Ping-pong buffers for back-propagated activation gradients, `cap × max_hidden`.
     pub g_a: Vec<f32>,
     pub g_b: Vec<f32>,
+    /// Number format of the matmuls (f32 unless set after [`MemberWork::new`]).
+    pub precision: Precision,
+    /// Padded bf16 operands and products of the bf16 path (grown on first use).
+    pub bf: Bf16Work,
+}
+
+/// Scratch of the bf16 path: packed operands and the padded product of one matmul at a time.
+#[derive(Debug, Clone)]
+pub struct Bf16Work {
+    path: Bf16Path,
+    a: Vec<u16>,
+    b: Vec<u32>,
+    c: Vec<f32>,
+    /// If set, the weights are taken to stay fixed for this work's lifetime (propagation): each
+    /// layer's packed weights are kept in `wv` after their first use.
+    pub fixed_weights: bool,
+    wv: Vec<Vec<u32>>,
+}
+
+impl Default for Bf16Work {
+    fn default() -> Self {
+        Self {
+            path: Bf16Path::detect(),
+            a: vec![],
+            b: vec![],
+            c: vec![],
+            fixed_weights: false,
+            wv: vec![],
+        }
+    }
+}
+
+impl Bf16Work {
+    /// Runs on `path` instead of the detected one (tests of every path).
+    pub fn with_path(path: Bf16Path) -> Self {
+        Self {
+            path,
+            ..Self::default()
+        }
+    }
+}
+
+/// Grows `v` to at least `n` elements (allocation on first use only).
+fn grow<T: Default + Clone>(v: &mut Vec<T>, n: usize) {
+    if v.len() < n {
+        v.resize(n, T::default());
+    }
+}
+
+/// bf16 `dst (n × cols) = a (n × fan_in) @ W[:, ..cols]` (no bias) for layer `l`, the
+/// member's layer `idx` (the key of the fixed-weights cache; `cols` must be the same on every
+/// call with that key).
+#[allow(clippy::too_many_arguments)]
+fn matmul_bf16(
+    bf: &mut Bf16Work,
+    p: &[f32],
+    l: &LayerLayout,
+    idx: usize,
+    a: &[f32],
+    n: usize,
+    cols: usize,
+    dst: &mut [f32],
+) {
+    let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(cols));
+    let Bf16Work {
+        path,
+        a: pa,
+        b: pb,
+        c,
+        fixed_weights,
+        wv,
+    } = bf;
+    grow(pa, mp * kp);
+    bf16::pack_rows(a, n, l.fan_in, l.fan_in, pa, mp, kp);
+    let w = &p[l.w..l.b];
+    let b: &[u32] = if *fixed_weights {
+        if wv.len() <= idx {
+            wv.resize(idx + 1, vec![]);
+        }
+        if wv[idx].is_empty() {
+            wv[idx] = vec![0; kp / 2 * np];
+            bf16::pack_pairs(w, l.fan_in, cols, l.fan_out, &mut wv[idx], kp, np);
+        }
+        &wv[idx]
+    } else {
+        grow(pb, kp / 2 * np);
+        bf16::pack_pairs(w, l.fan_in, cols, l.fan_out, pb, kp, np);
+        pb
+    };
+    grow(c, mp * np);
+    bf16::gemm(*path, pa, kp, b, np, c, np, mp, np, kp);
+    for (d, s) in dst[..n * cols].chunks_exact_mut(cols).zip(c.chunks_exact(np)) {
+        d.copy_from_slice(&s[..cols]);
+    }
+}
+
+/// The bf16 version of [`linear`]; layer `idx` of the member (for the fixed-weights cache).
+#[allow(clippy::too_many_arguments)]
+fn linear_bf16(
+    bf: &mut Bf16Work,
+    p: &[f32],
+    l: &LayerLayout,
+    idx: usize,
+    a: &[f32],
+    n: usize,
+    dst: &mut [f32],
+    relu: bool,
+) {
+    matmul_bf16(bf, p, l, idx, a, n, l.fan_out, dst);
+    simd::bias_act(&mut dst[..n * l.fan_out], &p[l.b..l.end()], relu);
+}
+
+/// After [`forward_hidden`] in bf16: the first `cols` outputs of the last layer without bias,
+/// into `dst (n × cols)`.
+pub(crate) fn head_cols_bf16(
+    layout: &[LayerLayout],
+    p: &[f32],
+    x: &[f32],
+    n: usize,
+    w: &mut MemberWork,
+    cols: usize,
+    dst: &mut [f32],
+) {
+    let last = layout.len() - 1;
+    let a = if last == 0 { x } else { &w.acts[last - 1] };
+    // Its own cache key: the packed weights hold only `cols` columns.
+    matmul_bf16(&mut w.bf, p, &layout[last], layout.len(), a, n, cols, dst);
+}
+
+/// bf16 `gw (fan_in × fan_out) = aᵀ g` for `a (n × fan_in)`, `g (n × fan_out)`.
+fn weight_grad_bf16(bf: &mut Bf16Work, l: &LayerLayout, a: &[f32], g: &[f32], n: usize, gw: &mut [f32]) {
+    let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
+    grow(&mut bf.a, kp * mp);
+    bf16::pack_rows_t(a, n, l.fan_in, l.fan_in, &mut bf.a, mp, kp);
+    grow(&mut bf.b, mp / 2 * np);
+    bf16::pack_pairs(g, n, l.fan_out, l.fan_out, &mut bf.b, mp, np);
+    grow(&mut bf.c, kp * np);
+    bf16::gemm(bf.path, &bf.a, mp, &bf.b, np, &mut bf.c, np, kp, np, mp);
+    for (d, s) in gw[..l.fan_in * l.fan_out]
+        .chunks_exact_mut(l.fan_out)
+        .zip(bf.c.chunks_exact(np))
+    {
+        d.copy_from_slice(&s[..l.fan_out]);
+    }
+}
+
+/// bf16 `da (n × fan_in) = g Wᵀ` for `g (n × fan_out)`.
+fn input_grad_bf16(bf: &mut Bf16Work, p: &[f32], l: &LayerLayout, g: &[f32], n: usize, da: &mut [f32]) {
+    let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
+    grow(&mut bf.a, mp * np);
+    bf16::pack_rows(g, n, l.fan_out, l.fan_out, &mut bf.a, mp, np);
+    grow(&mut bf.b, np / 2 * kp);
+    bf16::pack_pairs_t(&p[l.w..l.b], l.fan_in, l.fan_out, l.fan_out, &mut bf.b, kp, np);
+    grow(&mut bf.c, mp * kp);
+    bf16::gemm(bf.path, &bf.a, np, &bf.b, kp, &mut bf.c, kp, mp, kp, np);
+    for (d, s) in da[..n * l.fan_in]
+        .chunks_exact_mut(l.fan_in)
+        .zip(bf.c.chunks_exact(kp))
+    {
+        d.copy_from_slice(&s[..l.fan_in]);
+    }
+}
+
+/// One layer forward in `precision`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn layer_forward(
+    precision: Precision,
+    bf: &mut Bf16Work,
+    p: &[f32],
+    l: &LayerLayout,
+    idx: usize,
+    a: &[f32],
+    n: usize,
+    dst: &mut [f32],
+    relu: bool,
+) {
+    match precision {
+        Precision::F32 => linear(p, l, a, n, dst, relu),
+        Precision::Bf16 => linear_bf16(bf, p, l, idx, a, n, dst, relu),
+    }
 }
 
 impl MemberWork {
@@ -265,7 +513,20 @@ impl MemberWork {
             g_out: vec![0.0; cap * arch.out_dim],
             g_a: vec![0.0; cap * maxh],
             g_b: vec![0.0; cap * maxh],
+            precision: Precision::F32,
+            bf: Bf16Work::default(),
         }
+    }
+}
+
+impl MemberWork {
+    /// Buffers for propagation in `precision`: in bf16 the weights are packed once, on first use,
+    /// and must not change afterwards.
+    pub(crate) fn bf16_fixed(arch: &Arch, cap: usize, precision: Precision) -> Self {
+        let mut w = Self::new(arch, cap);
+        w.precision = precision;
+        w.bf.fixed_weights = true;
+        w
     }
 }
 
@@ -275,12 +536,15 @@ impl MemberWork {
 /// If `n > w.cap` (a shape bug).
 pub fn forward_hidden(layout: &[LayerLayout], p: &[f32], x: &[f32], n: usize, w: &mut MemberWork) {
     assert!(n <= w.cap);
+    let MemberWork {
+        acts, precision, bf, ..
+    } = w;
     for (i, l) in layout[..layout.len() - 1].iter().enumerate() {
         if i == 0 {
-            linear(p, l, x, n, &mut w.acts[0], true);
+            layer_forward(*precision, bf, p, l, i, x, n, &mut acts[0], true);
         } else {
-            let (prev, cur) = w.acts.split_at_mut(i);
-            linear(p, l, &prev[i - 1], n, &mut cur[0], true);
+            let (prev, cur) = acts.split_at_mut(i);
+            layer_forward(*precision, bf, p, l, i, &prev[i - 1], n, &mut cur[0], true);
         }
     }
 }
@@ -292,8 +556,15 @@ pub fn forward_hidden(layout: &[LayerLayout], p: &[f32], x: &[f32], n: usize, w:
 pub fn forward_member(layout: &[LayerLayout], p: &[f32], x: &[f32], n: usize, w: &mut MemberWork) {
     forward_hidden(layout, p, x, n, w);
     let last = layout.len() - 1;
-    let a = if last == 0 { x } else { &w.acts[last - 1] };
-    linear(p, &layout[last], a, n, &mut w.out, false);
+    let MemberWork {
+        acts,
+        out,
+        precision,
+        bf,
+        ..
+    } = w;
+    let a = if last == 0 { x } else { &acts[last - 1] };
+    layer_forward(*precision, bf, p, &layout[last], last, a, n, out, false);
 }
 
 /// Backward pass of one member from `w.g_out`, after [`forward_member`] on the same `x`, `n`.
@@ -314,8 +585,11 @@ pub fn backward_member(
         g_out,
         g_a,
         g_b,
+        precision,
+        bf,
         ..
     } = w;
+    let use_bf16 = *precision == Precision::Bf16;
     let last = layout.len() - 1;
     for (i, l) in layout.iter().enumerate().rev() {
         // `g` holds dL/dz of layer i; dL/dz of layer i-1 goes to `nxt`. Hidden-layer gradients
@@ -330,15 +604,19 @@ pub fn backward_member(
         let a: &[f32] = if i == 0 { x } else { &acts[i - 1] };
         // dW = aᵀ g
         let (gw, gb) = grad[l.w..l.end()].split_at_mut(l.fan_in * l.fan_out);
-        matmul(
-            view_mut(gw, l.fan_in, l.fan_out),
-            Accum::Replace,
-            view(a, n, l.fan_in).transpose(),
-            view(g, n, l.fan_out),
-            1.0f32,
-            Par::Seq,
-        );
-        zeroupper();
+        if use_bf16 {
+            weight_grad_bf16(bf, l, a, g, n, gw);
+        } else {
+            matmul(
+                view_mut(gw, l.fan_in, l.fan_out),
+                Accum::Replace,
+                view(a, n, l.fan_in).transpose(),
+                view(g, n, l.fan_out),
+                1.0f32,
+                Par::Seq,
+            );
+            zeroupper();
+        }
         // db = column sums of g, in row order.
         // The output layer's db here; a hidden layer's was summed when its mask was applied.
         if i == last {
@@ -347,19 +625,27 @@ pub fn backward_member(
         let wt = view(&p[l.w..l.b], l.fan_in, l.fan_out).transpose();
         if i > 0 {
             // da = g Wᵀ, then through the ReLU: dz = da where a > 0.
-            matmul(
-                view_mut(nxt, n, l.fan_in),
-                Accum::Replace,
-                view(g, n, l.fan_out),
-                wt,
-                1.0f32,
-                Par::Seq,
-            );
-            zeroupper();
+            if use_bf16 {
+                input_grad_bf16(bf, p, l, g, n, nxt);
+            } else {
+                matmul(
+                    view_mut(nxt, n, l.fan_in),
+                    Accum::Replace,
+                    view(g, n, l.fan_out),
+                    wt,
+                    1.0f32,
+                    Par::Seq,
+                );
+                zeroupper();
+            }
             let lb = &layout[i - 1];
             let db_below = &mut grad[lb.b..lb.end()];
             simd::relu_mask_colsum(&mut nxt[..n * l.fan_in], &a[..n * l.fan_in], db_below);
         } else if let Some(gx) = g_x.as_deref_mut() {
+            if use_bf16 {
+                input_grad_bf16(bf, p, l, g, n, gx);
+                continue;
+            }
             matmul(
                 view_mut(gx, n, l.fan_in),
                 Accum::Replace,

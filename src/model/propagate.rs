@@ -26,7 +26,10 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::EnsembleModel;
-use super::network::{LayerLayout, MemberWork, forward_hidden, forward_member, view, view_mut, zeroupper};
+use super::network::{
+    LayerLayout, MemberWork, Precision, forward_hidden, forward_member, head_cols_bf16, view, view_mut,
+    zeroupper,
+};
 use super::simd;
 use crate::policy::Controller;
 use crate::rng::{Rng, task_rng};
@@ -126,7 +129,11 @@ impl ChunkWork {
             }
         }
         // Only batches of at least one block take the feature-major path.
-        let wt = (0..if cap >= BLK { arch.members } else { 0 })
+        let wt = (0..if cap >= BLK && model.config.precision == Precision::F32 {
+            arch.members
+        } else {
+            0
+        })
             .map(|m| {
                 let mut t = model.net.member(m).to_vec();
                 for l in &model.net.layout {
@@ -148,7 +155,7 @@ impl ChunkWork {
             wt,
             slots: (0..arch.members)
                 .map(|_| MemberSlot {
-                    mw: MemberWork::new(arch, rows),
+                    mw: MemberWork::bf16_fixed(arch, rows, model.config.precision),
                     cx: vec![0.0; rows * arch.in_dim],
                     cacts: arch.hidden.iter().map(|&h| vec![0.0; rows * h]).collect(),
                     cout: vec![0.0; rows * arch.out_dim],
@@ -177,6 +184,8 @@ impl ChunkWork {
         let last = *layout.last().expect("at least one layer");
         let (o, in_dim, out) = (model.obs_dim, model.net.arch.in_dim, last.fan_out);
         let (x, wt) = (&self.x, &self.wt);
+        // bf16 runs row-major only (its kernels pad rows to 32, not to faer's blocks).
+        let bf16 = model.config.precision == Precision::Bf16;
         self.slots.par_iter_mut().enumerate().for_each(|(m, slot)| {
             let p = model.net.member(m);
             for c0 in (0..n).step_by(CHUNK) {
@@ -184,7 +193,7 @@ impl ChunkWork {
                 // Whole blocks feature-major, the rest row-major; both orientations give the
                 // same bits (faer sums over k in the same order), so a row's result does not
                 // depend on which path it took.
-                let kb = len / BLK * BLK;
+                let kb = if bf16 { 0 } else { len / BLK * BLK };
                 if kb > 0 {
                     let cols = if mean_only { o } else { out };
                     let xc = &x[c0 * in_dim..(c0 + kb) * in_dim];
@@ -204,7 +213,10 @@ impl ChunkWork {
                 }
                 let (r0, k) = (c0 + kb, len - kb);
                 let xc = &x[r0 * in_dim..(r0 + k) * in_dim];
-                if mean_only {
+                if mean_only && bf16 {
+                    forward_hidden(layout, p, xc, k, &mut slot.mw);
+                    head_cols_bf16(layout, p, xc, k, &mut slot.mw, o, &mut slot.out[r0 * o..]);
+                } else if mean_only {
                     forward_hidden(layout, p, xc, k, &mut slot.mw);
                     let h: &[f32] = if layout.len() > 1 {
                         &slot.mw.acts[layout.len() - 2]

@@ -41,6 +41,8 @@ macro_rules! simd_fn {
     };
 }
 
+pub(crate) use simd_fn;
+
 /// `exp(x)` in f32 (Cephes `expf`, relative error ~1e-7), branch-free so that it vectorises.
 /// Inputs are clamped to `[-87.3, 88.7]`.
 #[inline(always)]

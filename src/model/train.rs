@@ -13,7 +13,8 @@ use serde::{Deserialize, Serialize};
 
 use super::EnsembleModel;
 use super::network::{
-    Arch, Ensemble, LayerLayout, LogStdBounds, MemberWork, backward_member, forward_member, gaussian_nll,
+    Arch, Ensemble, LayerLayout, LogStdBounds, MemberWork, Precision, backward_member, forward_member,
+    gaussian_nll,
 };
 use super::normalizer::{Normalizer, check_transitions};
 use super::simd;
@@ -61,6 +62,9 @@ pub struct TrainConfig {
     pub restore_best: bool,
     /// A standard deviation below this is replaced by 1 in the normaliser.
     pub std_floor: f64,
+    /// Number format of the matmuls (`f32`, or `bf16` with f32 master weights and accumulation).
+    #[serde(skip_serializing_if = "Precision::is_f32")]
+    pub precision: Precision,
 }
 
 impl Default for TrainConfig {
@@ -83,6 +87,7 @@ impl Default for TrainConfig {
             max_epochs: None,
             restore_best: true,
             std_floor: 1e-12,
+            precision: Precision::F32,
         }
     }
 }
@@ -373,7 +378,10 @@ impl Stepper {
             states: (0..arch.members as u64)
                 .map(|m| MemberState {
                     rng: task_rng(derive_seed(seed, 1), m),
-                    work: MemberWork::new(arch, bs),
+                    work: MemberWork {
+                        precision: cfg.precision,
+                        ..MemberWork::new(arch, bs)
+                    },
                     grad: vec![0.0; len],
                     m: vec![0.0; len],
                     v: vec![0.0; len],
