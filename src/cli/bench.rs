@@ -81,19 +81,20 @@ fn emit(lines: &[Line], json: bool) {
 }
 
 /// The peak path that bounds `precision`'s kernels on this CPU, and its GFLOP/s on all pool
-/// threads (measured now, so that the fraction compares like with like on a shared machine).
-fn kernel_peak(precision: Precision) -> Option<(PeakPath, f64)> {
+/// threads per wall and per CPU second (measured now, so that the fraction compares like with
+/// like on a shared machine).
+fn kernel_peak(precision: Precision) -> Option<(PeakPath, f64, Option<f64>)> {
     let order: &[PeakPath] = match precision {
         Precision::F32 => &[PeakPath::F32Avx512, PeakPath::F32Avx2],
         // The portable bf16 loops compute in f32.
         Precision::Bf16 => &[PeakPath::Bf16Amx, PeakPath::F32Avx512, PeakPath::F32Avx2],
     };
     let path = order.iter().copied().find(|p| p.available())?;
-    measure(path, rayon::current_num_threads(), 0.05, 5).map(|p| (path, p.gflops))
+    measure(path, rayon::current_num_threads(), 0.05, 5).map(|p| (path, p.gflops, p.gflops_per_cpu))
 }
 
 /// The kernel path line and the peak it is measured against.
-fn kernel_lines(precision: Precision) -> (Vec<Line>, Option<f64>) {
+fn kernel_lines(precision: Precision) -> (Vec<Line>, Option<f64>, Option<f64>) {
     let mut out = vec![Line {
         name: "kernel".into(),
         value: 0.0,
@@ -101,14 +102,22 @@ fn kernel_lines(precision: Precision) -> (Vec<Line>, Option<f64>) {
         text: Some(precision.kernel_name()),
     }];
     let peak = kernel_peak(precision);
-    if let Some((path, g)) = peak {
+    let t = rayon::current_num_threads();
+    if let Some((path, g, gc)) = peak {
         out.push(Line::num(
-            format!("peak.{}.{}t_gflops", path.name(), rayon::current_num_threads()),
+            format!("peak.{}.{t}t_gflops", path.name()),
             g,
             "GFLOP/s",
         ));
+        if let Some(gc) = gc {
+            out.push(Line::num(
+                format!("peak.{}.{t}t_gflops_per_cpu", path.name()),
+                gc,
+                "GFLOP/s",
+            ));
+        }
     }
-    (out, peak.map(|p| p.1))
+    (out, peak.map(|p| p.1), peak.and_then(|p| p.2))
 }
 
 /// Median of a sample (sorted copy; NaN-free input).
@@ -183,7 +192,7 @@ fn dims(name: &str) -> Result<(usize, usize)> {
 
 /// Median training-step time and GFLOP/s of the default ensemble for each environment's dims.
 fn bench_train(precision: Precision) -> Result<Vec<Line>> {
-    let (mut out, peak) = kernel_lines(precision);
+    let (mut out, peak, peak_cpu) = kernel_lines(precision);
     let cfg = crate::model::TrainConfig {
         precision,
         ..Default::default()
@@ -202,7 +211,7 @@ fn bench_train(precision: Precision) -> Result<Vec<Line>> {
         }
         if let Some(g) = b.gflops_cpu {
             out.push(Line::num(format!("{name}.train_gflops_per_cpu"), g, "GFLOP/s"));
-            if let Some(pk) = peak {
+            if let Some(pk) = peak_cpu {
                 out.push(Line::num(
                     format!("{name}.train_per_cpu_peak_fraction"),
                     g / pk,
@@ -216,7 +225,7 @@ fn bench_train(precision: Precision) -> Result<Vec<Line>> {
 
 /// Closed-loop policy-steps per second on the default ensemble's mean.
 fn bench_rollout(precision: Precision) -> Result<Vec<Line>> {
-    let (mut out, peak) = kernel_lines(precision);
+    let (mut out, peak, peak_cpu) = kernel_lines(precision);
     let cfg = crate::model::TrainConfig {
         precision,
         ..Default::default()
@@ -240,6 +249,21 @@ fn bench_rollout(precision: Precision) -> Result<Vec<Line>> {
                 b.model_gflops / pk,
                 "fraction",
             ));
+        }
+        if let Some(c) = b.cpu_s {
+            let g = b.model_gflops * b.median_s / (c / b.threads as f64);
+            out.push(Line::num(
+                format!("{name}.model_rollout_gflops_per_cpu"),
+                g,
+                "GFLOP/s",
+            ));
+            if let Some(pk) = peak_cpu {
+                out.push(Line::num(
+                    format!("{name}.model_rollout_per_cpu_peak_fraction"),
+                    g / pk,
+                    "fraction",
+                ));
+            }
         }
     }
     Ok(out)
@@ -280,6 +304,13 @@ fn bench_peak(repeats: usize) -> Vec<Line> {
                     p.gflops,
                     "GFLOP/s",
                 ));
+                if let Some(g) = p.gflops_per_cpu {
+                    out.push(Line::num(
+                        format!("peak.{}.{t}t_gflops_per_cpu", p.path),
+                        g,
+                        "GFLOP/s",
+                    ));
+                }
             }
         }
     }

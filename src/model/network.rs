@@ -329,9 +329,11 @@ pub struct MemberWork {
 #[derive(Debug, Clone)]
 pub struct Bf16Work {
     path: Bf16Path,
-    a: Vec<u16>,
+    /// bf16 pairs as words (see `bf16::as_u16`).
+    a: Vec<u32>,
     b: Vec<u32>,
     c: Vec<f32>,
+    tmp: Vec<u32>,
     /// If set, the weights are taken to stay fixed for this work's lifetime (propagation): each
     /// layer's packed weights are kept in `wv` after their first use.
     pub fixed_weights: bool,
@@ -345,6 +347,7 @@ impl Default for Bf16Work {
             a: vec![],
             b: vec![],
             c: vec![],
+            tmp: vec![],
             fixed_weights: false,
             wv: vec![],
         }
@@ -390,8 +393,10 @@ fn matmul_bf16(
         c,
         fixed_weights,
         wv,
+        ..
     } = bf;
-    grow(pa, mp * kp);
+    grow(pa, mp * kp / 2);
+    let pa = bf16::as_u16_mut(pa);
     bf16::pack_rows(a, n, l.fan_in, l.fan_in, pa, mp, kp);
     let w = &p[l.w..l.b];
     let b: &[u32] = if *fixed_weights {
@@ -451,12 +456,23 @@ pub(crate) fn head_cols_bf16(
 /// bf16 `gw (fan_in × fan_out) = aᵀ g` for `a (n × fan_in)`, `g (n × fan_out)`.
 fn weight_grad_bf16(bf: &mut Bf16Work, l: &LayerLayout, a: &[f32], g: &[f32], n: usize, gw: &mut [f32]) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
-    grow(&mut bf.a, kp * mp);
-    bf16::pack_rows_t(a, n, l.fan_in, l.fan_in, &mut bf.a, mp, kp);
+    grow(&mut bf.a, kp * mp / 2);
+    bf16::pack_rows_t(a, n, l.fan_in, l.fan_in, &mut bf.a, mp, kp, &mut bf.tmp);
     grow(&mut bf.b, mp / 2 * np);
     bf16::pack_pairs(g, n, l.fan_out, l.fan_out, &mut bf.b, mp, np);
     grow(&mut bf.c, kp * np);
-    bf16::gemm(bf.path, &bf.a, mp, &bf.b, np, &mut bf.c, np, kp, np, mp);
+    bf16::gemm(
+        bf.path,
+        bf16::as_u16(&bf.a),
+        mp,
+        &bf.b,
+        np,
+        &mut bf.c,
+        np,
+        kp,
+        np,
+        mp,
+    );
     for (d, s) in gw[..l.fan_in * l.fan_out]
         .chunks_exact_mut(l.fan_out)
         .zip(bf.c.chunks_exact(np))
@@ -468,12 +484,32 @@ fn weight_grad_bf16(bf: &mut Bf16Work, l: &LayerLayout, a: &[f32], g: &[f32], n:
 /// bf16 `da (n × fan_in) = g Wᵀ` for `g (n × fan_out)`.
 fn input_grad_bf16(bf: &mut Bf16Work, p: &[f32], l: &LayerLayout, g: &[f32], n: usize, da: &mut [f32]) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
-    grow(&mut bf.a, mp * np);
-    bf16::pack_rows(g, n, l.fan_out, l.fan_out, &mut bf.a, mp, np);
+    grow(&mut bf.a, mp * np / 2);
+    bf16::pack_rows(g, n, l.fan_out, l.fan_out, bf16::as_u16_mut(&mut bf.a), mp, np);
     grow(&mut bf.b, np / 2 * kp);
-    bf16::pack_pairs_t(&p[l.w..l.b], l.fan_in, l.fan_out, l.fan_out, &mut bf.b, kp, np);
+    bf16::pack_pairs_t(
+        &p[l.w..l.b],
+        l.fan_in,
+        l.fan_out,
+        l.fan_out,
+        &mut bf.b,
+        kp,
+        np,
+        &mut bf.tmp,
+    );
     grow(&mut bf.c, mp * kp);
-    bf16::gemm(bf.path, &bf.a, np, &bf.b, kp, &mut bf.c, kp, mp, kp, np);
+    bf16::gemm(
+        bf.path,
+        bf16::as_u16(&bf.a),
+        np,
+        &bf.b,
+        kp,
+        &mut bf.c,
+        kp,
+        mp,
+        kp,
+        np,
+    );
     for (d, s) in da[..n * l.fan_in]
         .chunks_exact_mut(l.fan_in)
         .zip(bf.c.chunks_exact(kp))

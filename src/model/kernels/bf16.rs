@@ -77,19 +77,30 @@ pub fn pack_pairs(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u
 }
 }
 
+/// The bf16 halves of pair words, low half first (`u16` alignment divides `u32`'s).
+pub fn as_u16(w: &[u32]) -> &[u16] {
+    // SAFETY: any u32 is two valid u16; the alignment of u32 satisfies u16's, so the prefix and
+    // suffix are empty.
+    unsafe { w.align_to::<u16>().1 }
+}
+
+/// Mutable [`as_u16`].
+pub fn as_u16_mut(w: &mut [u32]) -> &mut [u16] {
+    // SAFETY: as in `as_u16`; every u16 pattern written back is a valid part of a u32.
+    unsafe { w.align_to_mut::<u16>().1 }
+}
+
 simd_fn! {
-/// `dst (cp × rp)` = `srcᵀ` of `src (rows × cols, row stride ld)` in bf16, zero-padded: the `A`
-/// operand of `srcᵀ @ B`.
-pub fn pack_rows_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16], rp: usize, cp: usize) {
-    assert!(rows <= rp && cols <= cp && dst.len() >= rp * cp);
-    dst[..rp * cp].fill(0);
-    // 16 × 16 blocks keep both sides in cache lines.
+/// `dst (cols × rows) = srcᵀ` of `src (rows × cols)`, in 16 × 16 blocks.
+fn transpose_u32(src: &[u32], rows: usize, cols: usize, dst: &mut [u32]) {
+    assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
     for r0 in (0..rows).step_by(16) {
+        let rb = (rows - r0).min(16);
         for c0 in (0..cols).step_by(16) {
-            for r in r0..(r0 + 16).min(rows) {
-                let s = &src[r * ld..];
-                for c in c0..(c0 + 16).min(cols) {
-                    dst[c * rp + r] = to_bf16(s[c]);
+            for c in c0..(c0 + 16).min(cols) {
+                let d = &mut dst[c * rows + r0..c * rows + r0 + rb];
+                for (k, o) in d.iter_mut().enumerate() {
+                    *o = src[(r0 + k) * cols + c];
                 }
             }
         }
@@ -97,26 +108,47 @@ pub fn pack_rows_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [
 }
 }
 
-simd_fn! {
-/// `dst (cp/2 × rp)` words: `dst[p][i] = (src[i][2p], src[i][2p+1])` of `src (rows × cols, row
-/// stride ld)` in bf16, zero-padded: the `B` operand of `A @ srcᵀ`.
-pub fn pack_pairs_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32], rp: usize, cp: usize) {
-    assert!(rows <= rp && cols <= cp && cp.is_multiple_of(2) && dst.len() >= cp / 2 * rp);
-    dst[..cp / 2 * rp].fill(0);
-    let pairs = cols.div_ceil(2);
-    for r0 in (0..rows).step_by(16) {
-        for p0 in (0..pairs).step_by(16) {
-            for i in r0..(r0 + 16).min(rows) {
-                let s = &src[i * ld..i * ld + cols];
-                for p in p0..(p0 + 16).min(pairs) {
-                    let lo = to_bf16(s[2 * p]) as u32;
-                    let hi = if 2 * p + 1 < cols { to_bf16(s[2 * p + 1]) as u32 } else { 0 };
-                    dst[p * rp + i] = lo | hi << 16;
-                }
-            }
-        }
+/// `dst (cp × rp bf16, as rp/2 words a row)` = `srcᵀ` of `src (rows × cols, row stride ld)`,
+/// zero-padded: the `A` operand of `srcᵀ @ B` (through [`pack_pairs`] and a word transpose;
+/// `tmp` is scratch).
+#[allow(clippy::too_many_arguments)]
+pub fn pack_rows_t(
+    src: &[f32],
+    rows: usize,
+    cols: usize,
+    ld: usize,
+    dst: &mut [u32],
+    rp: usize,
+    cp: usize,
+    tmp: &mut Vec<u32>,
+) {
+    if tmp.len() < rp / 2 * cp {
+        tmp.resize(rp / 2 * cp, 0);
     }
+    pack_pairs(src, rows, cols, ld, tmp, rp, cp);
+    transpose_u32(tmp, rp / 2, cp, dst);
 }
+
+/// `dst (cp/2 × rp)` words: `dst[p][i] = (src[i][2p], src[i][2p+1])` of `src (rows × cols, row
+/// stride ld)` in bf16, zero-padded: the `B` operand of `A @ srcᵀ` (through [`pack_rows`] and a
+/// word transpose; `tmp` is scratch).
+#[allow(clippy::too_many_arguments)]
+pub fn pack_pairs_t(
+    src: &[f32],
+    rows: usize,
+    cols: usize,
+    ld: usize,
+    dst: &mut [u32],
+    rp: usize,
+    cp: usize,
+    tmp: &mut Vec<u32>,
+) {
+    assert!(cp.is_multiple_of(2));
+    if tmp.len() < rp * cp / 2 {
+        tmp.resize(rp * cp / 2, 0);
+    }
+    pack_rows(src, rows, cols, ld, as_u16_mut(tmp), rp, cp);
+    transpose_u32(tmp, rp, cp / 2, dst);
 }
 
 /// Which implementation [`gemm`] runs on this CPU.
@@ -385,11 +417,12 @@ mod tests {
         let wt: Vec<f32> = (0..cols * inner)
             .map(|i| w[(i % inner) * cols + i / inner])
             .collect();
-        let mut a_t = vec![0u16; mp * kp];
-        pack_rows_t(&xt, inner, rows, rows, &mut a_t, kp, mp);
+        let mut tmp = vec![];
+        let mut a_t = vec![0u32; mp * kp / 2];
+        pack_rows_t(&xt, inner, rows, rows, &mut a_t, kp, mp, &mut tmp);
         let mut b_t = vec![0u32; kp / 2 * np];
-        pack_pairs_t(&wt, cols, inner, inner, &mut b_t, np, kp);
-        assert_eq!(a, a_t);
+        pack_pairs_t(&wt, cols, inner, inner, &mut b_t, np, kp, &mut tmp);
+        assert_eq!(a, as_u16(&a_t));
         assert_eq!(b, b_t);
         let mut want = vec![0.0f32; mp * np];
         gemm_reference(&a, kp, &b, np, &mut want, np, mp, np, kp);

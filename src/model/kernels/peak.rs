@@ -159,6 +159,10 @@ pub struct Peak {
     pub threads: usize,
     /// Median over repeats of all threads' FLOPs per wall second.
     pub gflops: f64,
+    /// Median over repeats of the FLOPs per on-CPU second of all threads, times the thread
+    /// count: the limit with the cores to itself, which other processes' load does not lower
+    /// (if the OS reports thread CPU time).
+    pub gflops_per_cpu: Option<f64>,
 }
 
 /// Measures `path` on `threads` threads (each running the loop for about `secs`), `repeats`
@@ -183,32 +187,49 @@ pub fn measure(path: PeakPath, threads: usize, secs: f64, repeats: usize) -> Opt
             iters *= 4;
         }
         let flops = iters as f64 * path.insns_per_iter() as f64 * path.flops_per_insn() * threads as f64;
-        let mut rates: Vec<f64> = (0..repeats.max(1))
-            .map(|_| {
-                let barrier = std::sync::Barrier::new(threads + 1);
-                std::thread::scope(|s| {
-                    for _ in 0..threads {
-                        s.spawn(|| {
-                            barrier.wait();
-                            // SAFETY: as above.
-                            unsafe { run(path, iters) };
-                        });
-                    }
-                    barrier.wait();
-                    let t = Instant::now();
-                    // The scope joins every thread before returning.
-                    t
-                })
-                .elapsed()
-                .as_secs_f64()
-            })
-            .map(|dt| flops / dt / 1e9)
-            .collect();
-        rates.sort_by(f64::total_cmp);
+        let (mut rates, mut cpu_rates) = (vec![], vec![]);
+        for _ in 0..repeats.max(1) {
+            let barrier = std::sync::Barrier::new(threads + 1);
+            let cpu_ns = std::sync::atomic::AtomicU64::new(0);
+            let cpu_ok = std::sync::atomic::AtomicBool::new(true);
+            let t = std::thread::scope(|s| {
+                for _ in 0..threads {
+                    s.spawn(|| {
+                        barrier.wait();
+                        let c0 = crate::model::bench::thread_cpu_ns();
+                        // SAFETY: as above.
+                        unsafe { run(path, iters) };
+                        match c0.zip(crate::model::bench::thread_cpu_ns()) {
+                            Some((a, b)) => {
+                                cpu_ns.fetch_add(b - a, std::sync::atomic::Ordering::Relaxed);
+                            }
+                            None => cpu_ok.store(false, std::sync::atomic::Ordering::Relaxed),
+                        }
+                    });
+                }
+                barrier.wait();
+                // The scope joins every thread before returning.
+                Instant::now()
+            });
+            rates.push(flops / t.elapsed().as_secs_f64() / 1e9);
+            let cpu = cpu_ns.into_inner() as f64 * 1e-9 / threads as f64;
+            if cpu_ok.into_inner() && cpu > 0.0 {
+                cpu_rates.push(flops / cpu / 1e9);
+            }
+        }
+        let med = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            (!v.is_empty()).then(|| v[v.len() / 2])
+        };
         Some(Peak {
             path: path.name(),
             threads,
-            gflops: rates[rates.len() / 2],
+            gflops: med(&mut rates).unwrap_or(f64::NAN),
+            gflops_per_cpu: if cpu_rates.len() == repeats.max(1) {
+                med(&mut cpu_rates)
+            } else {
+                None
+            },
         })
     }
     #[cfg(not(target_arch = "x86_64"))]
