@@ -10,7 +10,7 @@ use mbns::model::kernels::bf16::{self, Bf16Path};
 use mbns::model::network::{
     Arch, Bf16Work, Ensemble, LogStdBounds, MemberWork, backward_member, forward_member, gaussian_nll,
 };
-use mbns::model::{Precision, Propagation, TrainConfig, rollout};
+use mbns::model::{Precision, Propagation, RolloutSpec, TrainConfig, rollout};
 use mbns::policy::Controller;
 use mbns::rng::{rng, task_rng};
 use rand::RngExt;
@@ -168,7 +168,8 @@ fn train_and_roll(
         let init: Vec<f64> = (0..np * O).map(|_| r.random_range(-1.0..1.0)).collect();
         let mut fin = vec![0.0; np * O];
         for mode in [Propagation::Mean, Propagation::Sample] {
-            rollout(&m, &ctrl, &params, &init, 20, mode, 4, &mut fin, None);
+            let spec = RolloutSpec::new(&ctrl, &params, &init, 20).with_mode(mode, 4);
+            rollout(&m, &spec, &mut fin, None);
         }
         (m, fin)
     })

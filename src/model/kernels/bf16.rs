@@ -199,6 +199,7 @@ impl Bf16Path {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn check(a: &[u16], lda: usize, b: &[u32], ldb: usize, c: &[f32], ldc: usize, m: usize, n: usize, k: usize) {
     assert!(
         m.is_multiple_of(PAD) && n.is_multiple_of(PAD) && k.is_multiple_of(PAD),

@@ -219,7 +219,7 @@ pub fn measure(path: PeakPath, threads: usize, secs: f64, repeats: usize) -> Opt
         }
         let med = |v: &mut Vec<f64>| {
             v.sort_by(f64::total_cmp);
-            (!v.is_empty()).then(|| v[v.len() / 2])
+            v.get(v.len() / 2).copied()
         };
         Some(Peak {
             path: path.name(),
