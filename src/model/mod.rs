@@ -32,6 +32,7 @@
 pub mod bench;
 pub mod evaluator;
 pub mod io;
+pub mod kernels;
 pub mod network;
 pub mod normalizer;
 pub mod propagate;
@@ -39,7 +40,7 @@ mod simd;
 pub mod train;
 
 pub use evaluator::ModelEvaluator;
-pub use network::{Arch, Ensemble, LogStdBounds};
+pub use network::{Arch, Ensemble, LogStdBounds, Precision};
 pub use normalizer::Normalizer;
 pub use propagate::{Projection, Propagation, Propagator, RolloutSpec, rollout};
 pub use train::{CheckedTrainConfig, EpochStats, TrainConfig, TrainSummary, train};

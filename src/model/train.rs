@@ -13,7 +13,8 @@ use serde::{Deserialize, Serialize};
 
 use super::EnsembleModel;
 use super::network::{
-    Arch, Ensemble, LayerLayout, LogStdBounds, MemberWork, backward_member, forward_member, gaussian_nll,
+    Arch, Ensemble, LayerLayout, LogStdBounds, MemberWork, Precision, backward_member, forward_member,
+    gaussian_nll,
 };
 use super::normalizer::{Normalizer, check_transitions};
 use super::simd;
@@ -67,6 +68,9 @@ pub struct TrainConfig {
     /// Most training attempts under that rule (the study had no cap). When none reaches a
     /// negative holdout loss, the attempt with the lowest one is kept.
     pub max_train_attempts: usize,
+    /// Number format of the matmuls (`f32`, or `bf16` with f32 master weights and accumulation).
+    #[serde(skip_serializing_if = "Precision::is_f32")]
+    pub precision: Precision,
 }
 
 impl Default for TrainConfig {
@@ -91,6 +95,7 @@ impl Default for TrainConfig {
             std_floor: 1e-12,
             retrain_until_negative_holdout: true,
             max_train_attempts: 10,
+            precision: Precision::F32,
         }
     }
 }
@@ -412,7 +417,10 @@ impl Stepper {
             states: (0..arch.members as u64)
                 .map(|m| MemberState {
                     rng: task_rng(derive_seed(seed, 1), m),
-                    work: MemberWork::new(arch, bs),
+                    work: MemberWork {
+                        precision: cfg.precision,
+                        ..MemberWork::new(arch, bs)
+                    },
                     grad: vec![0.0; len],
                     m: vec![0.0; len],
                     v: vec![0.0; len],
