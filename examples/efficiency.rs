@@ -50,6 +50,11 @@ struct Opts {
     baselines: Option<String>,
     diag: bool,
     drop_end: bool,
+    /// `ns`: NS on the model from uniform genomes (the study's); `real`: a search on the model
+    /// started from the real evaluations, novelty against them (DA-QD's imagination).
+    search: String,
+    /// Additions to the imagined archive per generation (`search=real`).
+    add: usize,
 }
 
 impl Default for Opts {
@@ -79,6 +84,8 @@ impl Default for Opts {
             baselines: None,
             diag: false,
             drop_end: false,
+            search: "ns".into(),
+            add: 10,
         }
     }
 }
@@ -113,6 +120,8 @@ fn parse() -> anyhow::Result<Opts> {
             "baselines" => o.baselines = Some(v.into()),
             "diag" => o.diag = b(v),
             "drop_end" => o.drop_end = b(v),
+            "search" => o.search = v.into(),
+            "add" => o.add = v.parse()?,
             _ => anyhow::bail!("unknown option '{k}'"),
         }
     }
@@ -237,6 +246,79 @@ impl HistEval<'_> {
     }
 }
 
+/// A search on the model started from the real evaluations: the population starts as the `mu`
+/// real controllers most novel among the real descriptors (uniform genomes while there are none),
+/// offspring are mutated copies, scored against real ∪ imagined archive ∪ population; the `add`
+/// most novel offspring join the imagined archive each generation. Returns the imagined archive
+/// (parameters and predicted descriptors).
+#[allow(clippy::too_many_arguments)]
+fn real_seeded_search(
+    env: &dyn Env,
+    ev: &HistEval,
+    real_p: &[f64],
+    real_bd: &[f64],
+    o: &Opts,
+    seed: u64,
+) -> (Vec<f64>, Vec<f64>) {
+    use mbns::ns::novelty::novelty;
+    use rand::RngExt;
+    let d = env.bd_dim();
+    let p = Controller::new(env.obs_dim(), env.act_dim()).n_params();
+    let k = 15;
+    let nr = real_p.len() / p;
+    let (mut pop_p, mut pop_bd) = if nr == 0 {
+        let mut g = rng(derive_seed(seed, 7));
+        let gp: Vec<f64> = (0..o.mu * p).map(|_| g.random_range(-5.0..=5.0)).collect();
+        let bd = ev.descriptors(&gp, None);
+        (gp, bd)
+    } else {
+        let nov = novelty(&[], real_bd, d, k);
+        let mut r: Vec<usize> = (0..nr).collect();
+        r.sort_by(|&a, &b| nov[b].total_cmp(&nov[a]).then(a.cmp(&b)));
+        r.truncate(o.mu);
+        let mut pp = vec![];
+        let mut pb = vec![];
+        for &i in &r {
+            pp.extend_from_slice(&real_p[i * p..(i + 1) * p]);
+            pb.extend_from_slice(&real_bd[i * d..(i + 1) * d]);
+        }
+        (pp, pb)
+    };
+    let emitter = mbns::ns::Emitter {
+        mutation: mbns::ns::Mutation::default(),
+        bounds: mbns::policy::PARAM_BOUNDS,
+    };
+    let (mut im_p, mut im_bd) = (vec![], vec![]);
+    for g in 1..=o.gens {
+        let (off, _) = emitter.ask(&pop_p, p, o.lambda, derive_seed(seed, 8), g as u64);
+        let off_bd = ev.descriptors(&off, None);
+        let mut reference = real_bd.to_vec();
+        reference.extend_from_slice(&im_bd);
+        let mu = pop_p.len() / p;
+        let mut all_bd = pop_bd.clone();
+        all_bd.extend_from_slice(&off_bd);
+        let nov = novelty(&reference, &all_bd, d, k);
+        let mut ord: Vec<usize> = (0..o.lambda).collect();
+        ord.sort_by(|&a, &b| nov[mu + b].total_cmp(&nov[mu + a]).then(a.cmp(&b)));
+        for &i in ord.iter().take(o.add) {
+            im_p.extend_from_slice(&off[i * p..(i + 1) * p]);
+            im_bd.extend_from_slice(&off_bd[i * d..(i + 1) * d]);
+        }
+        let mut surv: Vec<usize> = (0..mu + o.lambda).collect();
+        surv.sort_by(|&a, &b| nov[b].total_cmp(&nov[a]).then(a.cmp(&b)));
+        surv.truncate(o.mu);
+        let (mut np, mut nb) = (vec![], vec![]);
+        for &j in &surv {
+            let (src_p, src_b, i) = if j < mu { (&pop_p, &pop_bd, j) } else { (&off, &off_bd, j - mu) };
+            np.extend_from_slice(&src_p[i * p..(i + 1) * p]);
+            nb.extend_from_slice(&src_b[i * d..(i + 1) * d]);
+        }
+        pop_p = np;
+        pop_bd = nb;
+    }
+    (im_p, im_bd)
+}
+
 /// Model accuracy on fresh random policies: descriptor error, and how well episode ends match.
 fn diag(env: &dyn Env, ev: &HistEval, seed: u64) -> anyhow::Result<()> {
     let init = mbns::init::make("random-policies", &mbns::init::InitParams::default())?;
@@ -304,6 +386,13 @@ fn main() -> anyhow::Result<()> {
     let mut data = mbns::data::Transitions::new(obs, ax);
     add_transitions(&mut data, &boot, o.history, o.drop_end);
     let mut real_bd = boot.bd.clone();
+    let env_p = Controller::new(obs, act).n_params();
+    // Real controllers and their descriptors (open-loop bootstrap episodes have none).
+    let (mut real_p, mut real_bd_p) = if boot.n_params == env_p {
+        (boot.params.clone(), boot.bd.clone())
+    } else {
+        (vec![], vec![])
+    };
     let mut n_real = o.episodes;
     let mut wd = vec![2.5e-5, 5e-5, 7.5e-5];
     wd.resize(o.hidden.len() + 1, 7.5e-5);
@@ -340,21 +429,27 @@ fn main() -> anyhow::Result<()> {
             generations: o.gens,
             ..NsConfig::default()
         };
-        let res = mbns::ns::run(env, &mut ev, &ns, derive_seed(derive_seed(o.seed, 3), it), &mut |_| {})?;
-        // Candidates: the model archive and the final population.
-        let arch = res.archive.trajectories();
-        let pop = &res.population.trajectories;
-        let mut cand_p = arch.params.clone();
-        cand_p.extend_from_slice(&pop.params);
-        let mut cand_bd = arch.bd.clone();
-        cand_bd.extend_from_slice(&pop.bd);
-        let nc = arch.n + pop.n;
-        let p = arch.n_params;
+        let (cand_p, cand_bd, ns_nov) = if o.search == "real" {
+            let (cp, cb) = real_seeded_search(env, &ev, &real_p, &real_bd_p, &o, derive_seed(derive_seed(o.seed, 3), it));
+            (cp, cb, None)
+        } else {
+            let res = mbns::ns::run(env, &mut ev, &ns, derive_seed(derive_seed(o.seed, 3), it), &mut |_| {})?;
+            // Candidates: the model archive and the final population.
+            let arch = res.archive.trajectories();
+            let pop = &res.population.trajectories;
+            let mut cp = arch.params.clone();
+            cp.extend_from_slice(&pop.params);
+            let mut cb = arch.bd.clone();
+            cb.extend_from_slice(&pop.bd);
+            (cp, cb, Some(res.archive.novelty()[..arch.n].to_vec()))
+        };
+        let p = env_p;
+        let nc = cand_bd.len() / d;
         let n = o.n_transfer.min(o.budget - n_real);
         let rows: Vec<usize> = match o.rule.as_str() {
             "most-novel" => {
-                let nov = res.archive.novelty();
-                let mut r: Vec<usize> = (0..arch.n).collect();
+                let nov = ns_nov.as_deref().ok_or_else(|| anyhow::anyhow!("rule=most-novel needs search=ns"))?;
+                let mut r: Vec<usize> = (0..nov.len()).collect();
                 r.sort_by(|&a, &b| nov[b].total_cmp(&nov[a]).then(a.cmp(&b)));
                 r.truncate(n);
                 r
@@ -393,6 +488,8 @@ fn main() -> anyhow::Result<()> {
             / real.n as f64;
         add_transitions(&mut data, &real, o.history, o.drop_end);
         real_bd.extend_from_slice(&real.bd);
+        real_p.extend_from_slice(&real.params);
+        real_bd_p.extend_from_slice(&real.bd);
         n_real += real.n;
         let c = CoverageCurve::new(&real_bd, env.bd_bounds(), o.cells);
         eprintln!(

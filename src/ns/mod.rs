@@ -20,6 +20,7 @@
 pub mod archive;
 pub mod emitter;
 pub mod evaluator;
+pub mod imagine;
 pub mod model_evaluator;
 pub mod novelty;
 pub mod output;
