@@ -5,10 +5,10 @@
 use mbns::eval::coverage::CoverageCurve;
 use mbns::init::{InitParams, make};
 use mbns::model::{Propagation, TrainConfig, train};
-use mbns::ns::ModelEvaluator;
+use mbns::model::ModelEvaluator;
 use mbns::ns::imagine::{ImagineConfig, imagine};
 use mbns::ns::transfer_select::greedy_novel;
-use mbns::ns::{Aggregation, Mutation};
+use mbns::ns::Mutation;
 use mbns::policy::rollout;
 
 /// One iteration of the loop: 8 random policies, a small model, an imagined search from them,
@@ -28,7 +28,7 @@ fn iteration() -> (Vec<f64>, Vec<usize>, CoverageCurve) {
     .check()
     .unwrap();
     let model = train(&data, env.name(), &cfg, 3, None, &mut |_| {}).unwrap();
-    let mut ev = ModelEvaluator::new(&model, env, Propagation::Mean, Aggregation::MeanPrediction, 5)
+    let mut ev = ModelEvaluator::new(&model, env, Propagation::Mean, false, 5)
         .unwrap()
         .with_termination(true)
         .with_projection(true);

@@ -8,7 +8,7 @@
 //! predictions hold; a search from uniform genomes wanders where the model has seen nothing.
 
 use super::emitter::{Emitter, Mutation};
-use super::evaluator::Evaluator;
+use crate::policy::evaluator::Evaluator;
 use super::novelty::novelty;
 use crate::Result;
 use crate::policy::PARAM_BOUNDS;
