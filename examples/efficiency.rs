@@ -19,6 +19,7 @@
 use mbns::env::{End, Env};
 use mbns::eval::coverage::{CoverageCurve, efficiency_ratio};
 use mbns::model::{EnsembleModel, Propagation, Propagator, TrainConfig, train};
+use mbns::ns::imagine::{ImagineConfig, imagine};
 use mbns::ns::transfer_select::{greedy_novel, member_spread};
 use mbns::ns::{Evaluation, Evaluator, NsConfig};
 use mbns::policy::{Controller, Trajectories, rollout};
@@ -50,8 +51,8 @@ struct Opts {
     baselines: Option<String>,
     diag: bool,
     drop_end: bool,
-    /// `ns`: NS on the model from uniform genomes (the study's); `real`: a search on the model
-    /// started from the real evaluations, novelty against them (DA-QD's imagination).
+    /// `ns`: NS on the model from uniform genomes (the study's); `real`: [`imagine`], a search on
+    /// the model started from the real evaluations, novelty against them (DA-QD's imagination).
     search: String,
     /// Additions to the imagined archive per generation (`search=real`).
     add: usize,
@@ -93,7 +94,9 @@ impl Default for Opts {
 fn parse() -> anyhow::Result<Opts> {
     let mut o = Opts::default();
     for a in std::env::args().skip(1) {
-        let (k, v) = a.split_once('=').ok_or_else(|| anyhow::anyhow!("'{a}': need key=value"))?;
+        let (k, v) = a
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("'{a}': need key=value"))?;
         let b = |v: &str| v == "1" || v == "true";
         match k {
             "env" => o.env = v.into(),
@@ -137,7 +140,11 @@ fn add_transitions(data: &mut mbns::data::Transitions, tr: &Trajectories, histor
         let (s, ac, len) = (tr.states_of(i), tr.actions_of(i), tr.lengths[i]);
         // An episode that ended early ends on a refused move: its last transition shows the
         // termination rule (the state kept), not the dynamics, which the model should learn.
-        let keep = if drop_end && len < tr.horizon { len - 1 } else { len };
+        let keep = if drop_end && len < tr.horizon {
+            len - 1
+        } else {
+            len
+        };
         for t in 0..keep {
             data.obs.extend_from_slice(&s[t * o..(t + 1) * o]);
             data.act.extend_from_slice(&ac[t * a..(t + 1) * a]);
@@ -177,7 +184,11 @@ impl HistEval<'_> {
         let (o, a, h, d) = (env.obs_dim(), env.act_dim(), env.horizon(), env.bd_dim());
         let ctrl = Controller::new(o, a);
         let n = params.len() / ctrl.n_params();
-        let mode = if member.is_some() { Propagation::Tsinf } else { Propagation::Mean };
+        let mode = if member.is_some() {
+            Propagation::Tsinf
+        } else {
+            Propagation::Mean
+        };
         let mut prop = Propagator::new(self.model, n, mode);
         if let Some(m) = member {
             prop.set_assignment(&vec![m; n]);
@@ -244,79 +255,6 @@ impl HistEval<'_> {
         }
         (bd, len)
     }
-}
-
-/// A search on the model started from the real evaluations: the population starts as the `mu`
-/// real controllers most novel among the real descriptors (uniform genomes while there are none),
-/// offspring are mutated copies, scored against real ∪ imagined archive ∪ population; the `add`
-/// most novel offspring join the imagined archive each generation. Returns the imagined archive
-/// (parameters and predicted descriptors).
-#[allow(clippy::too_many_arguments)]
-fn real_seeded_search(
-    env: &dyn Env,
-    ev: &HistEval,
-    real_p: &[f64],
-    real_bd: &[f64],
-    o: &Opts,
-    seed: u64,
-) -> (Vec<f64>, Vec<f64>) {
-    use mbns::ns::novelty::novelty;
-    use rand::RngExt;
-    let d = env.bd_dim();
-    let p = Controller::new(env.obs_dim(), env.act_dim()).n_params();
-    let k = 15;
-    let nr = real_p.len() / p;
-    let (mut pop_p, mut pop_bd) = if nr == 0 {
-        let mut g = rng(derive_seed(seed, 7));
-        let gp: Vec<f64> = (0..o.mu * p).map(|_| g.random_range(-5.0..=5.0)).collect();
-        let bd = ev.descriptors(&gp, None);
-        (gp, bd)
-    } else {
-        let nov = novelty(&[], real_bd, d, k);
-        let mut r: Vec<usize> = (0..nr).collect();
-        r.sort_by(|&a, &b| nov[b].total_cmp(&nov[a]).then(a.cmp(&b)));
-        r.truncate(o.mu);
-        let mut pp = vec![];
-        let mut pb = vec![];
-        for &i in &r {
-            pp.extend_from_slice(&real_p[i * p..(i + 1) * p]);
-            pb.extend_from_slice(&real_bd[i * d..(i + 1) * d]);
-        }
-        (pp, pb)
-    };
-    let emitter = mbns::ns::Emitter {
-        mutation: mbns::ns::Mutation::default(),
-        bounds: mbns::policy::PARAM_BOUNDS,
-    };
-    let (mut im_p, mut im_bd) = (vec![], vec![]);
-    for g in 1..=o.gens {
-        let (off, _) = emitter.ask(&pop_p, p, o.lambda, derive_seed(seed, 8), g as u64);
-        let off_bd = ev.descriptors(&off, None);
-        let mut reference = real_bd.to_vec();
-        reference.extend_from_slice(&im_bd);
-        let mu = pop_p.len() / p;
-        let mut all_bd = pop_bd.clone();
-        all_bd.extend_from_slice(&off_bd);
-        let nov = novelty(&reference, &all_bd, d, k);
-        let mut ord: Vec<usize> = (0..o.lambda).collect();
-        ord.sort_by(|&a, &b| nov[mu + b].total_cmp(&nov[mu + a]).then(a.cmp(&b)));
-        for &i in ord.iter().take(o.add) {
-            im_p.extend_from_slice(&off[i * p..(i + 1) * p]);
-            im_bd.extend_from_slice(&off_bd[i * d..(i + 1) * d]);
-        }
-        let mut surv: Vec<usize> = (0..mu + o.lambda).collect();
-        surv.sort_by(|&a, &b| nov[b].total_cmp(&nov[a]).then(a.cmp(&b)));
-        surv.truncate(o.mu);
-        let (mut np, mut nb) = (vec![], vec![]);
-        for &j in &surv {
-            let (src_p, src_b, i) = if j < mu { (&pop_p, &pop_bd, j) } else { (&off, &off_bd, j - mu) };
-            np.extend_from_slice(&src_p[i * p..(i + 1) * p]);
-            nb.extend_from_slice(&src_b[i * d..(i + 1) * d]);
-        }
-        pop_p = np;
-        pop_bd = nb;
-    }
-    (im_p, im_bd)
 }
 
 /// Model accuracy on fresh random policies: descriptor error, and how well episode ends match.
@@ -410,7 +348,14 @@ fn main() -> anyhow::Result<()> {
     while n_real < o.budget {
         let t0 = std::time::Instant::now();
         let warm = if o.warm { model.as_ref() } else { None };
-        let m = train(&data, env.name(), &tcfg, derive_seed(derive_seed(o.seed, 2), it), warm, &mut |_| {})?;
+        let m = train(
+            &data,
+            env.name(),
+            &tcfg,
+            derive_seed(derive_seed(o.seed, 2), it),
+            warm,
+            &mut |_| {},
+        )?;
         t_train += t0.elapsed().as_secs_f64();
         let t1 = std::time::Instant::now();
         let mut ev = HistEval {
@@ -430,10 +375,31 @@ fn main() -> anyhow::Result<()> {
             ..NsConfig::default()
         };
         let (cand_p, cand_bd, ns_nov) = if o.search == "real" {
-            let (cp, cb) = real_seeded_search(env, &ev, &real_p, &real_bd_p, &o, derive_seed(derive_seed(o.seed, 3), it));
-            (cp, cb, None)
+            let icfg = ImagineConfig {
+                mu: o.mu,
+                lambda: o.lambda,
+                generations: o.gens,
+                add: o.add,
+                ..ImagineConfig::default()
+            };
+            let im = imagine(
+                &mut ev,
+                env_p,
+                d,
+                &real_p,
+                &real_bd_p,
+                &icfg,
+                derive_seed(derive_seed(o.seed, 3), it),
+            )?;
+            (im.params, im.bd, None)
         } else {
-            let res = mbns::ns::run(env, &mut ev, &ns, derive_seed(derive_seed(o.seed, 3), it), &mut |_| {})?;
+            let res = mbns::ns::run(
+                env,
+                &mut ev,
+                &ns,
+                derive_seed(derive_seed(o.seed, 3), it),
+                &mut |_| {},
+            )?;
             // Candidates: the model archive and the final population.
             let arch = res.archive.trajectories();
             let pop = &res.population.trajectories;
@@ -448,7 +414,9 @@ fn main() -> anyhow::Result<()> {
         let n = o.n_transfer.min(o.budget - n_real);
         let rows: Vec<usize> = match o.rule.as_str() {
             "most-novel" => {
-                let nov = ns_nov.as_deref().ok_or_else(|| anyhow::anyhow!("rule=most-novel needs search=ns"))?;
+                let nov = ns_nov
+                    .as_deref()
+                    .ok_or_else(|| anyhow::anyhow!("rule=most-novel needs search=ns"))?;
                 let mut r: Vec<usize> = (0..nov.len()).collect();
                 r.sort_by(|&a, &b| nov[b].total_cmp(&nov[a]).then(a.cmp(&b)));
                 r.truncate(n);
@@ -460,7 +428,10 @@ fn main() -> anyhow::Result<()> {
                     for j in 0..m.members() as u32 {
                         mem.extend(ev.descriptors(&cand_p, Some(j)));
                     }
-                    member_spread(&mem, m.members(), nc, d).iter().map(|&s| s <= o.max_spread).collect()
+                    member_spread(&mem, m.members(), nc, d)
+                        .iter()
+                        .map(|&s| s <= o.max_spread)
+                        .collect()
                 } else {
                     vec![true; nc]
                 };
@@ -483,7 +454,13 @@ fn main() -> anyhow::Result<()> {
         let err: f64 = pred
             .chunks_exact(d)
             .zip(real.bd.chunks_exact(d))
-            .map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt())
+            .map(|(a, b)| {
+                a.iter()
+                    .zip(b)
+                    .map(|(x, y)| (x - y) * (x - y))
+                    .sum::<f64>()
+                    .sqrt()
+            })
             .sum::<f64>()
             / real.n as f64;
         add_transitions(&mut data, &real, o.history, o.drop_end);
@@ -513,14 +490,23 @@ fn main() -> anyhow::Result<()> {
         for line in std::fs::read_to_string(path)?.lines() {
             let v: serde_json::Value = serde_json::from_str(line)?;
             if v["env"] == o.env.as_str() && v["cells"] == o.cells && v["seed"] == o.seed {
-                curves.push((v["method"].as_str().unwrap_or("?").to_string(), serde_json::from_value::<CoverageCurve>(v["curve"].clone())?));
+                curves.push((
+                    v["method"].as_str().unwrap_or("?").to_string(),
+                    serde_json::from_value::<CoverageCurve>(v["curve"].clone())?,
+                ));
             }
         }
         let refs: Vec<&CoverageCurve> = curves.iter().map(|(_, c)| c).collect();
         let r = efficiency_ratio(cells, n_real, &refs);
         let per: Vec<String> = curves
             .iter()
-            .map(|(m, c)| format!("{m}:{}", c.first_reaching_cells(cells).map_or(format!(">{}", c.evaluations), |n| n.to_string())))
+            .map(|(m, c)| {
+                format!(
+                    "{m}:{}",
+                    c.first_reaching_cells(cells)
+                        .map_or(format!(">{}", c.evaluations), |n| n.to_string())
+                )
+            })
             .collect();
         out["ratio"] = serde_json::json!(r.ratio);
         out["lower_bound"] = serde_json::json!(r.lower_bound);

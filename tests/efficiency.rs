@@ -4,11 +4,11 @@
 
 use mbns::eval::coverage::CoverageCurve;
 use mbns::init::{InitParams, make};
-use mbns::model::{Propagation, TrainConfig, train};
 use mbns::model::ModelEvaluator;
+use mbns::model::{Propagation, TrainConfig, train};
+use mbns::ns::Mutation;
 use mbns::ns::imagine::{ImagineConfig, imagine};
 use mbns::ns::transfer_select::greedy_novel;
-use mbns::ns::Mutation;
 use mbns::policy::rollout;
 
 /// One iteration of the loop: 8 random policies, a small model, an imagined search from them,
@@ -16,7 +16,10 @@ use mbns::policy::rollout;
 fn iteration() -> (Vec<f64>, Vec<usize>, CoverageCurve) {
     let env = mbns::env::make("redundant_arm").unwrap();
     let env = env.as_ref();
-    let boot = make("random-policies", &InitParams::default()).unwrap().gather(env, 8, 11).unwrap();
+    let boot = make("random-policies", &InitParams::default())
+        .unwrap()
+        .gather(env, 8, 11)
+        .unwrap();
     let mut data = mbns::data::Transitions::new(env.obs_dim(), env.act_dim());
     data.extend_from(&boot);
     let cfg = TrainConfig {
@@ -43,7 +46,11 @@ fn iteration() -> (Vec<f64>, Vec<usize>, CoverageCurve) {
     let p = boot.n_params;
     let im = imagine(&mut ev, p, 2, &boot.params, &boot.bd, &icfg, 9).unwrap();
     let sel = greedy_novel(&boot.bd, &im.bd, 2, 1, 6, &vec![true; im.bd.len() / 2], 0.0);
-    let chosen: Vec<f64> = sel.rows.iter().flat_map(|&r| im.params[r * p..(r + 1) * p].to_vec()).collect();
+    let chosen: Vec<f64> = sel
+        .rows
+        .iter()
+        .flat_map(|&r| im.params[r * p..(r + 1) * p].to_vec())
+        .collect();
     let real = rollout(env, &chosen);
     let mut all = boot.bd.clone();
     all.extend_from_slice(&real.bd);
@@ -61,7 +68,10 @@ fn imagined_search_and_greedy_transfer_are_thread_count_independent() {
     };
     let (bd1, rows1, c1) = run(1);
     let (bd2, rows2, c2) = run(2);
-    assert_eq!(bd1.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), bd2.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+    assert_eq!(
+        bd1.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+        bd2.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+    );
     assert_eq!(rows1, rows2);
     assert_eq!(c1, c2);
     assert_eq!(rows1.len(), 6);

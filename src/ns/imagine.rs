@@ -8,10 +8,10 @@
 //! predictions hold; a search from uniform genomes wanders where the model has seen nothing.
 
 use super::emitter::{Emitter, Mutation};
-use crate::policy::evaluator::Evaluator;
 use super::novelty::novelty;
 use crate::Result;
 use crate::policy::PARAM_BOUNDS;
+use crate::policy::evaluator::Evaluator;
 use crate::rng::{derive_seed, rng};
 use rand::RngExt;
 
@@ -61,7 +61,9 @@ fn top(values: &[f64], n: usize) -> Vec<usize> {
 }
 
 fn rows(src: &[f64], w: usize, idx: &[usize]) -> Vec<f64> {
-    idx.iter().flat_map(|&i| src[i * w..(i + 1) * w].iter().copied()).collect()
+    idx.iter()
+        .flat_map(|&i| src[i * w..(i + 1) * w].iter().copied())
+        .collect()
 }
 
 /// Runs the search on `evaluator` from the real controllers `real_params` (`r × p`) with real
@@ -81,7 +83,9 @@ pub fn imagine(
     let nr = real_params.len() / p.max(1);
     let (mut pop_p, mut pop_bd) = if nr == 0 {
         let mut g = rng(derive_seed(seed, 7));
-        let gp: Vec<f64> = (0..cfg.mu * p).map(|_| g.random_range(PARAM_BOUNDS[0]..=PARAM_BOUNDS[1])).collect();
+        let gp: Vec<f64> = (0..cfg.mu * p)
+            .map(|_| g.random_range(PARAM_BOUNDS[0]..=PARAM_BOUNDS[1]))
+            .collect();
         let bd = evaluator.evaluate(&gp)?.trajectories.bd;
         (gp, bd)
     } else {
@@ -169,7 +173,9 @@ mod tests {
     fn starts_from_the_real_controllers_and_is_deterministic() {
         let p = 4;
         // Real controllers clustered near (0, 0) in parameter space: descriptors near (0.5, 0.5).
-        let real_p: Vec<f64> = (0..20).flat_map(|i| [0.01 * i as f64, -0.01 * i as f64, 1.0, 2.0]).collect();
+        let real_p: Vec<f64> = (0..20)
+            .flat_map(|i| [0.01 * i as f64, -0.01 * i as f64, 1.0, 2.0])
+            .collect();
         let real_bd = Squash { p }.evaluate(&real_p).unwrap().trajectories.bd;
         let cfg = ImagineConfig {
             mu: 5,
@@ -187,12 +193,23 @@ mod tests {
         // Mutated copies of the real controllers: the genes the descriptor ignores stay mostly at
         // the real values (each is mutated with probability 0.1 per generation).
         let kept = a.params.chunks_exact(p).filter(|g| g[3] == 2.0).count();
-        assert!(kept * 2 > a.params.len() / p, "{kept} of {} keep gene 3", a.params.len() / p);
+        assert!(
+            kept * 2 > a.params.len() / p,
+            "{kept} of {} keep gene 3",
+            a.params.len() / p
+        );
         // The imagined archive moves away from the real descriptors.
         let spread = |bd: &[f64]| {
-            bd.chunks_exact(2).map(|b| ((b[0] - 0.5).powi(2) + (b[1] - 0.5).powi(2)).sqrt()).fold(0.0, f64::max)
+            bd.chunks_exact(2)
+                .map(|b| ((b[0] - 0.5).powi(2) + (b[1] - 0.5).powi(2)).sqrt())
+                .fold(0.0, f64::max)
         };
-        assert!(spread(&a.bd) > spread(&real_bd) + 0.05, "{} vs {}", spread(&a.bd), spread(&real_bd));
+        assert!(
+            spread(&a.bd) > spread(&real_bd) + 0.05,
+            "{} vs {}",
+            spread(&a.bd),
+            spread(&real_bd)
+        );
         let c = imagine(&mut Squash { p }, p, 2, &real_p, &real_bd, &cfg, 8).unwrap();
         assert_ne!(a, c, "another seed, other mutations");
     }
