@@ -27,7 +27,7 @@ impl CoverageCurve {
         let total = cells.pow(d as u32);
         let mut seen = vec![false; total];
         let mut fills = Vec::new();
-        let n = if d == 0 { 0 } else { bds.len() / d };
+        let n = bds.len().checked_div(d).unwrap_or(0);
         for (i, bd) in bds.chunks_exact(d.max(1)).take(n).enumerate() {
             if let Some(c) = grid.cell(bd)
                 && !seen[c]
@@ -81,9 +81,9 @@ pub fn cells_of(coverage: f64, total: usize) -> usize {
 
 /// The efficiency ratio for one seed: a method spent `budget` real evaluations to fill `cells`
 /// cells; each baseline curve (same grid) first fills as many after some count. Returns the
-/// smallest such count over the baselines (a baseline that never gets there counts as its length
-/// + 1), whether that count is a lower bound only (every baseline fell short), and the ratio
-/// `count / budget`.
+/// smallest such count over the baselines (a baseline that never gets there counts as its
+/// length plus one), whether that count is a lower bound only (every baseline fell short), and
+/// the ratio `count / budget`.
 pub fn efficiency_ratio(cells: usize, budget: usize, baselines: &[&CoverageCurve]) -> Ratio {
     let mut best: Option<(usize, bool)> = None;
     for b in baselines {
