@@ -19,6 +19,7 @@
 use mbns::env::{End, Env};
 use mbns::eval::coverage::{CoverageCurve, efficiency_ratio};
 use mbns::model::{EnsembleModel, Propagation, Propagator, TrainConfig, train};
+use mbns::ns::imagine::{ImagineConfig, imagine};
 use mbns::ns::transfer_select::{greedy_novel, member_spread};
 use mbns::ns::{Evaluation, Evaluator, NsConfig};
 use mbns::policy::{Controller, Trajectories, rollout};
@@ -50,6 +51,11 @@ struct Opts {
     baselines: Option<String>,
     diag: bool,
     drop_end: bool,
+    /// `ns`: NS on the model from uniform genomes (the study's); `real`: [`imagine`], a search on
+    /// the model started from the real evaluations, novelty against them (DA-QD's imagination).
+    search: String,
+    /// Additions to the imagined archive per generation (`search=real`).
+    add: usize,
 }
 
 impl Default for Opts {
@@ -79,6 +85,8 @@ impl Default for Opts {
             baselines: None,
             diag: false,
             drop_end: false,
+            search: "ns".into(),
+            add: 10,
         }
     }
 }
@@ -86,7 +94,9 @@ impl Default for Opts {
 fn parse() -> anyhow::Result<Opts> {
     let mut o = Opts::default();
     for a in std::env::args().skip(1) {
-        let (k, v) = a.split_once('=').ok_or_else(|| anyhow::anyhow!("'{a}': need key=value"))?;
+        let (k, v) = a
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("'{a}': need key=value"))?;
         let b = |v: &str| v == "1" || v == "true";
         match k {
             "env" => o.env = v.into(),
@@ -113,6 +123,8 @@ fn parse() -> anyhow::Result<Opts> {
             "baselines" => o.baselines = Some(v.into()),
             "diag" => o.diag = b(v),
             "drop_end" => o.drop_end = b(v),
+            "search" => o.search = v.into(),
+            "add" => o.add = v.parse()?,
             _ => anyhow::bail!("unknown option '{k}'"),
         }
     }
@@ -128,7 +140,11 @@ fn add_transitions(data: &mut mbns::data::Transitions, tr: &Trajectories, histor
         let (s, ac, len) = (tr.states_of(i), tr.actions_of(i), tr.lengths[i]);
         // An episode that ended early ends on a refused move: its last transition shows the
         // termination rule (the state kept), not the dynamics, which the model should learn.
-        let keep = if drop_end && len < tr.horizon { len - 1 } else { len };
+        let keep = if drop_end && len < tr.horizon {
+            len - 1
+        } else {
+            len
+        };
         for t in 0..keep {
             data.obs.extend_from_slice(&s[t * o..(t + 1) * o]);
             data.act.extend_from_slice(&ac[t * a..(t + 1) * a]);
@@ -168,7 +184,11 @@ impl HistEval<'_> {
         let (o, a, h, d) = (env.obs_dim(), env.act_dim(), env.horizon(), env.bd_dim());
         let ctrl = Controller::new(o, a);
         let n = params.len() / ctrl.n_params();
-        let mode = if member.is_some() { Propagation::Tsinf } else { Propagation::Mean };
+        let mode = if member.is_some() {
+            Propagation::Tsinf
+        } else {
+            Propagation::Mean
+        };
         let mut prop = Propagator::new(self.model, n, mode);
         if let Some(m) = member {
             prop.set_assignment(&vec![m; n]);
@@ -304,6 +324,13 @@ fn main() -> anyhow::Result<()> {
     let mut data = mbns::data::Transitions::new(obs, ax);
     add_transitions(&mut data, &boot, o.history, o.drop_end);
     let mut real_bd = boot.bd.clone();
+    let env_p = Controller::new(obs, act).n_params();
+    // Real controllers and their descriptors (open-loop bootstrap episodes have none).
+    let (mut real_p, mut real_bd_p) = if boot.n_params == env_p {
+        (boot.params.clone(), boot.bd.clone())
+    } else {
+        (vec![], vec![])
+    };
     let mut n_real = o.episodes;
     let mut wd = vec![2.5e-5, 5e-5, 7.5e-5];
     wd.resize(o.hidden.len() + 1, 7.5e-5);
@@ -321,7 +348,14 @@ fn main() -> anyhow::Result<()> {
     while n_real < o.budget {
         let t0 = std::time::Instant::now();
         let warm = if o.warm { model.as_ref() } else { None };
-        let m = train(&data, env.name(), &tcfg, derive_seed(derive_seed(o.seed, 2), it), warm, &mut |_| {})?;
+        let m = train(
+            &data,
+            env.name(),
+            &tcfg,
+            derive_seed(derive_seed(o.seed, 2), it),
+            warm,
+            &mut |_| {},
+        )?;
         t_train += t0.elapsed().as_secs_f64();
         let t1 = std::time::Instant::now();
         let mut ev = HistEval {
@@ -340,21 +374,50 @@ fn main() -> anyhow::Result<()> {
             generations: o.gens,
             ..NsConfig::default()
         };
-        let res = mbns::ns::run(env, &mut ev, &ns, derive_seed(derive_seed(o.seed, 3), it), &mut |_| {})?;
-        // Candidates: the model archive and the final population.
-        let arch = res.archive.trajectories();
-        let pop = &res.population.trajectories;
-        let mut cand_p = arch.params.clone();
-        cand_p.extend_from_slice(&pop.params);
-        let mut cand_bd = arch.bd.clone();
-        cand_bd.extend_from_slice(&pop.bd);
-        let nc = arch.n + pop.n;
-        let p = arch.n_params;
+        let (cand_p, cand_bd, ns_nov) = if o.search == "real" {
+            let icfg = ImagineConfig {
+                mu: o.mu,
+                lambda: o.lambda,
+                generations: o.gens,
+                add: o.add,
+                ..ImagineConfig::default()
+            };
+            let im = imagine(
+                &mut ev,
+                env_p,
+                d,
+                &real_p,
+                &real_bd_p,
+                &icfg,
+                derive_seed(derive_seed(o.seed, 3), it),
+            )?;
+            (im.params, im.bd, None)
+        } else {
+            let res = mbns::ns::run(
+                env,
+                &mut ev,
+                &ns,
+                derive_seed(derive_seed(o.seed, 3), it),
+                &mut |_| {},
+            )?;
+            // Candidates: the model archive and the final population.
+            let arch = res.archive.trajectories();
+            let pop = &res.population.trajectories;
+            let mut cp = arch.params.clone();
+            cp.extend_from_slice(&pop.params);
+            let mut cb = arch.bd.clone();
+            cb.extend_from_slice(&pop.bd);
+            (cp, cb, Some(res.archive.novelty()[..arch.n].to_vec()))
+        };
+        let p = env_p;
+        let nc = cand_bd.len() / d;
         let n = o.n_transfer.min(o.budget - n_real);
         let rows: Vec<usize> = match o.rule.as_str() {
             "most-novel" => {
-                let nov = res.archive.novelty();
-                let mut r: Vec<usize> = (0..arch.n).collect();
+                let nov = ns_nov
+                    .as_deref()
+                    .ok_or_else(|| anyhow::anyhow!("rule=most-novel needs search=ns"))?;
+                let mut r: Vec<usize> = (0..nov.len()).collect();
                 r.sort_by(|&a, &b| nov[b].total_cmp(&nov[a]).then(a.cmp(&b)));
                 r.truncate(n);
                 r
@@ -365,7 +428,10 @@ fn main() -> anyhow::Result<()> {
                     for j in 0..m.members() as u32 {
                         mem.extend(ev.descriptors(&cand_p, Some(j)));
                     }
-                    member_spread(&mem, m.members(), nc, d).iter().map(|&s| s <= o.max_spread).collect()
+                    member_spread(&mem, m.members(), nc, d)
+                        .iter()
+                        .map(|&s| s <= o.max_spread)
+                        .collect()
                 } else {
                     vec![true; nc]
                 };
@@ -388,11 +454,19 @@ fn main() -> anyhow::Result<()> {
         let err: f64 = pred
             .chunks_exact(d)
             .zip(real.bd.chunks_exact(d))
-            .map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt())
+            .map(|(a, b)| {
+                a.iter()
+                    .zip(b)
+                    .map(|(x, y)| (x - y) * (x - y))
+                    .sum::<f64>()
+                    .sqrt()
+            })
             .sum::<f64>()
             / real.n as f64;
         add_transitions(&mut data, &real, o.history, o.drop_end);
         real_bd.extend_from_slice(&real.bd);
+        real_p.extend_from_slice(&real.params);
+        real_bd_p.extend_from_slice(&real.bd);
         n_real += real.n;
         let c = CoverageCurve::new(&real_bd, env.bd_bounds(), o.cells);
         eprintln!(
@@ -416,14 +490,23 @@ fn main() -> anyhow::Result<()> {
         for line in std::fs::read_to_string(path)?.lines() {
             let v: serde_json::Value = serde_json::from_str(line)?;
             if v["env"] == o.env.as_str() && v["cells"] == o.cells && v["seed"] == o.seed {
-                curves.push((v["method"].as_str().unwrap_or("?").to_string(), serde_json::from_value::<CoverageCurve>(v["curve"].clone())?));
+                curves.push((
+                    v["method"].as_str().unwrap_or("?").to_string(),
+                    serde_json::from_value::<CoverageCurve>(v["curve"].clone())?,
+                ));
             }
         }
         let refs: Vec<&CoverageCurve> = curves.iter().map(|(_, c)| c).collect();
         let r = efficiency_ratio(cells, n_real, &refs);
         let per: Vec<String> = curves
             .iter()
-            .map(|(m, c)| format!("{m}:{}", c.first_reaching_cells(cells).map_or(format!(">{}", c.evaluations), |n| n.to_string())))
+            .map(|(m, c)| {
+                format!(
+                    "{m}:{}",
+                    c.first_reaching_cells(cells)
+                        .map_or(format!(">{}", c.evaluations), |n| n.to_string())
+                )
+            })
             .collect();
         out["ratio"] = serde_json::json!(r.ratio);
         out["lower_bound"] = serde_json::json!(r.lower_bound);

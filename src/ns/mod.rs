@@ -20,6 +20,7 @@
 
 pub mod archive;
 pub mod emitter;
+pub mod imagine;
 pub mod novelty;
 pub mod output;
 pub mod search;
