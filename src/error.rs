@@ -28,6 +28,20 @@ pub enum Error {
     /// An invalid value given by the user (a parameter, an option, a config key).
     #[error("{what}: {msg}")]
     Invalid { what: String, msg: String },
+    /// An error of a part, with the thing (a config key, a cell) it happened in.
+    #[error("{what}: {source}")]
+    Context {
+        what: String,
+        #[source]
+        source: Box<Error>,
+    },
+    /// JSON that could not be written or read back.
+    #[error("{}: {source}", path.display())]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
     /// Model training diverged: the loss became NaN or infinite at an epoch.
     #[error("model training diverged at epoch {epoch}: {msg}")]
     Diverged { epoch: usize, msg: String },
@@ -44,6 +58,20 @@ impl Error {
     /// An `Io` error for `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+    /// `source`, in `what` (a config key, a cell).
+    pub fn context(what: impl Into<String>, source: Error) -> Self {
+        Error::Context {
+            what: what.into(),
+            source: Box::new(source),
+        }
+    }
+    /// A `Json` error for `path`.
+    pub fn json(path: impl Into<PathBuf>, source: serde_json::Error) -> Self {
+        Error::Json {
             path: path.into(),
             source,
         }

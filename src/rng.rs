@@ -28,3 +28,76 @@ pub fn rng(seed: u64) -> Rng {
 pub fn task_rng(seed: u64, index: u64) -> Rng {
     Rng::seed_from_u64(derive_seed(seed, index))
 }
+
+/// The seed plan of a run: every named random stream of the experiment layer, mapped to its
+/// seed in this one place. `mbns run`, a sweep cell and every method derive their seeds here,
+/// so the same (run seed, stream) gives the same bits wherever it is asked for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stream {
+    /// The initializer's episodes (the model method's bootstrap data).
+    Gather,
+    /// Training the model searched on in iteration `k` (0: the bootstrap model).
+    Train(u64),
+    /// Novelty Search on the model in iteration `k`.
+    Search(u64),
+    /// The model evaluator's stochastic propagation in iteration `k`.
+    ModelEval(u64),
+    /// Prediction errors of iteration `k`'s model on the transferred individuals.
+    ModelLoop(u64),
+    /// The model evaluator on the fixed test set in iteration `k`.
+    Test(u64),
+    /// Prediction errors of iteration `k`'s model on the fixed test set.
+    TestLoop(u64),
+    /// A sweep cell's prediction errors on the shared test trajectories.
+    CellTest,
+    /// Novelty Search on the real system (`real-ns`).
+    RealNs,
+    /// The `k`-th batch of a random method.
+    RandomBatch(u64),
+}
+
+/// Decorrelates the closed-loop prediction-error stream from the evaluator stream it pairs with.
+const LOOP_SALT: u64 = 0x5eed;
+
+impl Stream {
+    /// The seed of this stream in a run seeded with `run_seed`.
+    pub fn seed(self, run_seed: u64) -> u64 {
+        let of = |stream: u64, k: u64| derive_seed(derive_seed(run_seed, stream), k);
+        match self {
+            Stream::Gather => derive_seed(run_seed, 1),
+            Stream::Train(k) => of(2, k),
+            Stream::Search(k) => of(3, k),
+            Stream::ModelEval(k) => of(4, k),
+            Stream::ModelLoop(k) => of(4, k) ^ LOOP_SALT,
+            Stream::Test(k) => of(5, k),
+            Stream::TestLoop(k) => of(5, k) ^ LOOP_SALT,
+            Stream::CellTest => derive_seed(run_seed, 5),
+            Stream::RealNs => derive_seed(run_seed, 6),
+            Stream::RandomBatch(k) => of(7, k),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn streams_are_distinct() {
+        let all = [
+            Stream::Gather,
+            Stream::Train(0),
+            Stream::Train(1),
+            Stream::Search(0),
+            Stream::ModelEval(0),
+            Stream::ModelLoop(0),
+            Stream::Test(0),
+            Stream::TestLoop(0),
+            Stream::CellTest,
+            Stream::RealNs,
+            Stream::RandomBatch(0),
+        ];
+        let seeds: std::collections::BTreeSet<u64> = all.iter().map(|s| s.seed(7)).collect();
+        assert_eq!(seeds.len(), all.len());
+    }
+}

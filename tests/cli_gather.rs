@@ -1,15 +1,9 @@
 //! `mbns gather`: the documented arrays, same seed same file, bad options rejected.
 
-use std::process::{Command, Output};
-
 use mbns::data::npz::Npz;
 
-fn mbns(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mbns"))
-        .args(args)
-        .output()
-        .expect("runs mbns")
-}
+mod common;
+use common::mbns;
 
 #[test]
 fn gather_writes_transitions_and_is_reproducible() {

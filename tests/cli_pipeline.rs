@@ -2,34 +2,12 @@
 //! a short error, exit code 2 and no output.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 
 use mbns::data::npz::{Array, Npz, write_npz};
 
-fn mbns(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mbns"))
-        .args(args)
-        .output()
-        .expect("runs mbns")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn ok(o: &Output) {
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-}
-
-fn rejected(o: &Output, needle: &str) {
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains(needle), "'{needle}' in: {err}");
-    assert!(
-        !err.contains("panicked") && err.trim().lines().count() <= 3,
-        "{err}"
-    );
-}
+mod common;
+use common::{mbns, ok, rejected, s};
 
 const SMALL_MODEL: [&str; 6] = [
     "--opt",

@@ -1,10 +1,11 @@
 //! `mbns run` end to end: every output, resume after SIGKILL, bad configurations.
 
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant};
 
 use mbns::data::npz::Npz;
+
+mod common;
+use common::{kill_when, kill_when_exists, mbns, metrics_without_times, s};
 
 const SMALL: &str = r#"
 seed = 3
@@ -35,29 +36,7 @@ fn small() -> String {
     format!("{SMALL}[eval]\ntest = {:?}\n", test.to_str().unwrap())
 }
 
-fn mbns(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mbns"))
-        .args(args)
-        .output()
-        .expect("runs mbns")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
 /// metrics.jsonl without the wall-clock fields, which legitimately differ between runs.
-fn metrics_without_times(dir: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(dir.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
-            v.as_object_mut().unwrap().retain(|k, _| !k.ends_with("_seconds"));
-            v
-        })
-        .collect()
-}
 
 #[test]
 fn a_small_run_writes_every_output_with_consistent_metrics() {
@@ -162,22 +141,8 @@ fn a_killed_run_resumes_to_the_same_results() {
 
     // Kill a second run once its first iteration is checkpointed, then resume it.
     let cut = dir.path().join("cut");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_mbns"))
-        .args(["run", s(&cfg), "--out", s(&cut), "--quiet"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let t0 = Instant::now();
     let first = cut.join("checkpoints").join("iter-0001");
-    while !first.exists() && t0.elapsed() < Duration::from_secs(300) {
-        if child.try_wait().unwrap().is_some() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
+    kill_when_exists(&["run", s(&cfg), "--out", s(&cut), "--quiet"], &first);
     assert!(!cut.join("summary.json").exists() || first.exists());
     let o = mbns(&["run", "--resume", s(&cut), "--quiet"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -188,6 +153,7 @@ fn a_killed_run_resumes_to_the_same_results() {
         "model_archive.npz",
         "data.npz",
         "model.mbns",
+        "evaluated.npz",
     ] {
         let same = std::fs::read(full.join(f)).unwrap() == std::fs::read(cut.join(f)).unwrap();
         assert!(same, "{f} differs after resume");
@@ -272,4 +238,88 @@ fn every_shipped_experiment_config_is_valid() {
         }
     }
     assert!(n >= 5, "quickstart, three study settings, one refinement example");
+}
+
+/// A model-free run of `method` on the arm: small NS settings, a budget, checkpoints every 5
+/// iterations (so a kill usually lands between two, leaving log rows the resume must drop).
+fn model_free(method: &str) -> String {
+    format!(
+        "seed = 5\n[ns]\nmu = 12\nlambda = 24\nk = 5\n[loop]\nmethod = \"{method}\"\niterations = 400\n\
+         real_budget = 1200\nbatch = 16\ncheckpoint_every = 5\n"
+    )
+}
+
+#[test]
+fn model_free_methods_resume_after_sigkill_bit_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut killed = 0;
+    for method in ["real-ns", "random-policies", "random-actions"] {
+        let cfg = dir.path().join(format!("{method}.toml"));
+        std::fs::write(&cfg, model_free(method)).unwrap();
+        let full = dir.path().join(format!("{method}-full"));
+        let o = mbns(&["run", s(&cfg), "--out", s(&full), "--quiet"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            !full.join("model.mbns").exists(),
+            "model-free runs write no model"
+        );
+
+        let cut = dir.path().join(format!("{method}-cut"));
+        // Killed once a checkpoint past the first exists (they supersede each other).
+        let ck = cut.join("checkpoints");
+        let past_first = || {
+            std::fs::read_dir(&ck).is_ok_and(|rd| {
+                rd.filter_map(|e| e.ok()).any(|e| {
+                    e.file_name()
+                        .to_str()
+                        .is_some_and(|n| n.starts_with("iter-") && n != "iter-0005")
+                })
+            })
+        };
+        killed += usize::from(kill_when(
+            &["run", s(&cfg), "--out", s(&cut), "--quiet"],
+            past_first,
+        ));
+        let o = mbns(&["run", "--resume", s(&cut), "--quiet"]);
+        assert!(
+            o.status.success(),
+            "{method}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        for f in ["summary.json", "archive.npz", "evaluated.npz"] {
+            let same = std::fs::read(full.join(f)).unwrap() == std::fs::read(cut.join(f)).unwrap();
+            assert!(same, "{method}: {f} differs after resume");
+        }
+        let m = metrics_without_times(&full);
+        assert_eq!(m, metrics_without_times(&cut), "{method}");
+
+        // The same layout as the model method's, every real evaluation recorded in order.
+        let ev = Npz::read(full.join("evaluated.npz")).unwrap();
+        let (bs, bd) = ev.floats("bd").unwrap();
+        let (_, it) = ev.ints("iteration").unwrap();
+        let (ps, params) = ev.floats("params").unwrap();
+        let last = m.last().unwrap();
+        let n = last["real_evaluations"].as_u64().unwrap() as usize;
+        assert_eq!((bs, ps), (vec![n, 2], vec![n, 560]), "{method}");
+        assert!(it.windows(2).all(|w| w[0] <= w[1]) && it[0] == 0, "{method}");
+        assert_eq!(
+            params.iter().all(|x| x.is_nan()),
+            method == "random-actions",
+            "{method}"
+        );
+        assert!(bd.iter().all(|x| x.is_finite()));
+        // Stopped by the budget, the last batch cut to fit.
+        assert_eq!(n, 1200, "{method}");
+        let cov: Vec<f64> = m.iter().map(|l| l["real_coverage"].as_f64().unwrap()).collect();
+        assert!(
+            cov.windows(2).all(|w| w[0] <= w[1]) && cov[cov.len() - 1] > 0.0,
+            "{method}: {cov:?}"
+        );
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(full.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["method"], method);
+        assert_eq!(summary["real_coverage"], last["real_coverage"]);
+    }
+    // Each run takes a few seconds: the kill lands before the end at least once.
+    assert!(killed >= 1, "no run was killed before it finished");
 }

@@ -1,7 +1,10 @@
 //! `mbns sweep` and `mbns report` end to end: sharding, resume, plots, bad configs, full loop.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
+
+mod common;
+use common::{mbns, ok, s};
 
 const GRID: &str = r#"
 seed = 7
@@ -24,27 +27,6 @@ repetitions = 2
 n = 6
 generations = 3
 "#;
-
-fn mbns(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mbns"))
-        .args(args)
-        .output()
-        .expect("runs mbns")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn ok(o: &Output) {
-    assert!(
-        o.status.success(),
-        "exit {:?}\nstdout: {}\nstderr: {}",
-        o.status.code(),
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
 
 fn write_cfg(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);

@@ -120,6 +120,20 @@ pub(crate) fn parse_opts<T: serde::de::DeserializeOwned>(section: &str, opts: &[
     })
 }
 
+/// The error and its causes on one line; a cause whose text the message already ends with (the
+/// library's errors show their source) is not repeated.
+fn one_line(e: &anyhow::Error) -> String {
+    let mut msg = e.to_string();
+    for c in e.chain().skip(1) {
+        let t = c.to_string();
+        if !msg.ends_with(&t) {
+            msg.push_str(": ");
+            msg.push_str(&t);
+        }
+    }
+    msg
+}
+
 /// Parses the command line, runs it, and returns the exit code.
 pub fn main() -> i32 {
     let cli = match Cli::try_parse() {
@@ -133,7 +147,7 @@ pub fn main() -> i32 {
     match run(cli) {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", one_line(&e));
             2
         }
     }

@@ -272,6 +272,10 @@ pub struct RunArgs {
     /// Print the full configuration (defaults, or CONFIG resolved) with comments, and exit.
     #[arg(long)]
     print_config: bool,
+    /// Override a configuration key (repeatable): `--set seed=7 --set 'model.hidden=[200,200]'
+    /// --set loop.method=real-ns`. Values are TOML; a bare word is a string.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
 }
 
 struct Bars {
@@ -314,13 +318,16 @@ impl RunProgress for Bars {
 
 pub fn run(a: RunArgs, quiet: bool) -> Result<()> {
     let (cfg, dir, resume) = match (&a.resume, &a.config) {
+        (Some(_), _) if !a.set.is_empty() => {
+            bail!("--set with --resume: a resumed run keeps the configuration it started with")
+        }
         (Some(dir), None) => {
             let cfg = RunConfig::from_file(&dir.join("config.toml"))?;
             (cfg, dir.clone(), true)
         }
         (Some(_), Some(_)) => bail!("give either CONFIG or --resume DIR, not both"),
         (None, Some(path)) => {
-            let cfg = RunConfig::from_file(path)?;
+            let cfg = RunConfig::from_file_with(path, &a.set)?;
             let dir = a
                 .out
                 .clone()

@@ -24,6 +24,10 @@ pub struct SweepArgs {
     /// Write a Slurm array script of N shards (`DIR/sweep.sbatch`) instead of running.
     #[arg(long, value_name = "N")]
     emit_slurm: Option<usize>,
+    /// Override a key of the sweep file (repeatable), run keys or `sweep.*` keys:
+    /// `--set sweep.repetitions=1 --set model.members=2`. Values are TOML; a bare word is a string.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -63,7 +67,7 @@ impl SweepProgress for Bar {
 }
 
 pub fn sweep(a: SweepArgs, quiet: bool) -> Result<()> {
-    let sw = Sweep::from_file(&a.config)?;
+    let sw = Sweep::from_file_with(&a.config, &a.set)?;
     let shard: Option<Shard> = a.shard.as_deref().map(str::parse).transpose()?;
     let stem = a.config.file_stem().and_then(|s| s.to_str()).unwrap_or("sweep");
     let dir = a.out.unwrap_or_else(|| PathBuf::from("sweeps").join(stem));

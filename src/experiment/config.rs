@@ -68,7 +68,8 @@ impl Default for InitSection {
     }
 }
 
-/// Which individuals of a search on the model go to the real environment.
+/// Which individuals of a search on the model go to the real environment; each names one
+/// [`TransferRule`](super::transfer::TransferRule) implementation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Transfer {
@@ -78,10 +79,45 @@ pub enum Transfer {
     MostNovel,
 }
 
+/// How a run spends its real evaluations (`loop.method`); every method runs on the same engine
+/// and produces the same outputs and metrics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Model-based NS: bootstrap, search on the model, transfer, retrain.
+    #[default]
+    Model,
+    /// Novelty Search on the real system (`[ns]` settings); one generation per iteration.
+    RealNs,
+    /// `loop.batch` fresh random controllers per iteration.
+    RandomPolicies,
+    /// `loop.batch` fresh random action sequences per iteration.
+    RandomActions,
+}
+
+impl Method {
+    /// The name used in configurations.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Model => "model",
+            Method::RealNs => "real-ns",
+            Method::RandomPolicies => "random-policies",
+            Method::RandomActions => "random-actions",
+        }
+    }
+
+    /// Whether the method learns a model (and uses `[init]`, `[model]` and the transfer rule).
+    pub fn is_model_based(self) -> bool {
+        self == Method::Model
+    }
+}
+
 /// `[loop]`: the model-based NS loop.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LoopSection {
+    /// How real evaluations are spent: `model`, `real-ns`, `random-policies`, `random-actions`.
+    pub method: Method,
     /// Refinement iterations after the bootstrap search. 0 is the study's setting: bootstrap,
     /// one search on the model, its archive evaluated on the real environment.
     pub iterations: usize,
@@ -103,6 +139,11 @@ pub struct LoopSection {
     /// Repair each predicted observation where the environment knows how its entries are tied
     /// (the arm: the end effector recomputed from the predicted joint angles), during the search.
     pub model_projection: bool,
+    /// Real evaluations per iteration of the random methods.
+    pub batch: usize,
+    /// Checkpoint every this many iterations (and after the last); unset: every iteration for
+    /// `model`, every 10 for the model-free methods (whose iterations are cheap).
+    pub checkpoint_every: Option<usize>,
 }
 
 impl Default for LoopSection {
@@ -117,6 +158,9 @@ impl Default for LoopSection {
             propagation: Propagation::Mean,
             model_termination: false,
             model_projection: false,
+            method: Method::Model,
+            batch: 10,
+            checkpoint_every: None,
         }
     }
 }
@@ -133,6 +177,10 @@ pub struct EvalSection {
     /// the selection effect of measuring on what the search just chose. Not counted as real
     /// evaluations; unset: no test set.
     pub test: Option<PathBuf>,
+    /// Cells per descriptor dimension of the grid `real_coverage` (coverage of every real
+    /// evaluation so far) is measured on; unset: 10 in 2-D (the arms), 5 in 3-D (ball in cup).
+    /// Coarser than `ns.coverage_cells`, so that it means something at small budgets.
+    pub coverage_cells: Option<usize>,
 }
 
 impl Default for EvalSection {
@@ -140,6 +188,7 @@ impl Default for EvalSection {
         Self {
             horizons: vec![1, 20],
             test: None,
+            coverage_cells: None,
         }
     }
 }
@@ -150,14 +199,43 @@ pub struct CheckedRunConfig {
     pub cfg: RunConfig,
     pub ns: crate::ns::CheckedNsConfig,
     pub train: crate::model::CheckedTrainConfig,
+    /// `eval.coverage_cells`, resolved.
+    pub eval_cells: usize,
+    /// `loop.checkpoint_every`, resolved.
+    pub checkpoint_every: usize,
+}
+
+/// Default `eval.coverage_cells` for descriptors of `bd_dim` dimensions.
+pub fn default_eval_cells(bd_dim: usize) -> usize {
+    match bd_dim {
+        1 => 20,
+        2 => 10,
+        _ => 5,
+    }
 }
 
 impl RunConfig {
     /// Reads and parses `path`; errors name the file and the key.
     /// Relative file names in it (`eval.test`) are resolved against the file's folder.
     pub fn from_file(path: &Path) -> Result<Self> {
+        Self::from_file_with(path, &[])
+    }
+
+    /// [`RunConfig::from_file`], then the `--set key=value` overrides `sets` applied in order
+    /// (see [`apply_set`]), each validated as the file is: an unknown key or a bad value is an
+    /// error naming it.
+    pub fn from_file_with(path: &Path, sets: &[String]) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let mut cfg = Self::from_toml(&text).map_err(|msg| Error::bad_file(path, msg))?;
+        if !sets.is_empty() {
+            let mut t: toml::Table = toml::from_str(&text).map_err(|e| Error::bad_file(path, e.message()))?;
+            for set in sets {
+                let key = apply_set(&mut t, set)?;
+                cfg = toml::Value::Table(t.clone())
+                    .try_into()
+                    .map_err(|e: toml::de::Error| Error::invalid(format!("--set {key}"), e.message()))?;
+            }
+        }
         if let Some(t) = &cfg.eval.test
             && t.is_relative()
         {
@@ -196,9 +274,9 @@ impl RunConfig {
 
     /// Validates every value against the environment; errors name the key.
     pub fn check(&self) -> Result<CheckedRunConfig> {
-        let env = crate::env::make(&self.env.name).map_err(|e| Error::invalid("env.name", e.to_string()))?;
+        let env = crate::env::make(&self.env.name).map_err(|e| Error::context("env.name", e))?;
         crate::init::make(&self.init.method, &self.init.options)
-            .map_err(|e| Error::invalid("init.method", e.to_string()))?;
+            .map_err(|e| Error::context("init.method", e))?;
         if self.init.episodes == 0 {
             return Err(Error::invalid("init.episodes", "must be at least 1"));
         }
@@ -214,7 +292,26 @@ impl RunConfig {
                 "must be at least 1 with transfer = \"most-novel\"",
             ));
         }
-        if let Some(b) = l.real_budget
+        if l.batch == 0 {
+            return Err(Error::invalid("loop.batch", "must be at least 1"));
+        }
+        if l.checkpoint_every == Some(0) {
+            return Err(Error::invalid("loop.checkpoint_every", "must be at least 1"));
+        }
+        if l.method == Method::RealNs
+            && let Some(b) = l.real_budget
+            && b < self.ns.mu
+        {
+            return Err(Error::invalid(
+                "loop.real_budget",
+                format!(
+                    "{b} is less than the initial population of real-ns (ns.mu = {})",
+                    self.ns.mu
+                ),
+            ));
+        }
+        if l.method.is_model_based()
+            && let Some(b) = l.real_budget
             && b <= self.init.episodes
         {
             return Err(Error::invalid(
@@ -232,13 +329,28 @@ impl RunConfig {
             ));
         }
         if let Some(p) = &self.eval.test {
-            super::run::read_test_set(p, env.as_ref())
-                .map_err(|e| Error::invalid("eval.test", e.to_string()))?;
+            super::test_set::read_test_set(p, env.as_ref()).map_err(|e| Error::context("eval.test", e))?;
         }
+        let eval_cells = match self.eval.coverage_cells {
+            Some(0) => return Err(Error::invalid("eval.coverage_cells", "must be at least 1")),
+            Some(c) if (c as f64).powi(env.bd_dim() as i32) > 1e8 => {
+                return Err(Error::invalid(
+                    "eval.coverage_cells",
+                    format!("{c}^{} cells is too many", env.bd_dim()),
+                ));
+            }
+            Some(c) => c,
+            None => default_eval_cells(env.bd_dim()),
+        };
+        let checkpoint_every = l
+            .checkpoint_every
+            .unwrap_or(if l.method.is_model_based() { 1 } else { 10 });
         Ok(CheckedRunConfig {
             cfg: self.clone(),
             ns,
             train,
+            eval_cells,
+            checkpoint_every,
         })
     }
 
@@ -246,6 +358,57 @@ impl RunConfig {
     pub fn to_toml(&self) -> String {
         toml::to_string(self).unwrap_or_else(|e| format!("# cannot serialise the configuration: {e}\n"))
     }
+}
+
+/// Sets the dotted `key` of `t` to `v`, creating tables on the way.
+pub fn set_dotted(t: &mut toml::Table, key: &str, v: toml::Value) -> std::result::Result<(), String> {
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err("an empty part in the key".into());
+    }
+    let mut cur = t;
+    for p in &parts[..parts.len() - 1] {
+        let e = cur
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = e.as_table_mut().ok_or_else(|| format!("'{p}' is not a table"))?;
+    }
+    cur.insert(parts[parts.len() - 1].to_string(), v);
+    Ok(())
+}
+
+/// Applies one `--set key=value` to a configuration table and returns the key. The value is
+/// TOML (`7`, `[200, 200]`, `"real-ns"`, `true`); a bare word that is not TOML is read as a
+/// string (`loop.method=real-ns`).
+pub fn apply_set(t: &mut toml::Table, set: &str) -> Result<String> {
+    let (key, value) = set
+        .split_once('=')
+        .ok_or_else(|| Error::invalid(format!("--set '{set}'"), "expected KEY=VALUE"))?;
+    let (key, value) = (key.trim(), value.trim());
+    if key.is_empty()
+        || !key
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '.' || c == '-')
+    {
+        return Err(Error::invalid(
+            format!("--set '{set}'"),
+            "expected KEY=VALUE with a dotted key",
+        ));
+    }
+    let v = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
+        Ok(mut one) => one.remove("v").unwrap_or(toml::Value::String(value.into())),
+        Err(_) if !value.is_empty() && !value.contains(['"', '\'', '[', ']', '{', '}', '=']) => {
+            toml::Value::String(value.into())
+        }
+        Err(e) => {
+            return Err(Error::invalid(
+                format!("--set {key}"),
+                format!("'{value}' is not a TOML value: {}", e.message()),
+            ));
+        }
+    };
+    set_dotted(t, key, v).map_err(|m| Error::invalid(format!("--set {key}"), m))?;
+    Ok(key.to_string())
 }
 
 /// The default configuration with a comment per section, for `mbns run --print-config`.
@@ -269,7 +432,8 @@ pub fn annotated(cfg: &RunConfig) -> String {
                 "# Novelty Search on the model: mu, lambda, generations per search, k, archive, mutation.",
             ),
             "[loop]" => Some(
-                "# The MB-NS loop: iterations = 0 is the study (bootstrap, search on the model, evaluate the archive).",
+                "# The loop: method = model (MB-NS), real-ns, random-policies or random-actions (batch per iteration);\n\
+                 # iterations = 0 is the study (bootstrap, search on the model, evaluate the archive).",
             ),
             "[eval]" => Some(
                 "# Prediction-error horizons reported each iteration (the full horizon is always added).",
@@ -295,11 +459,13 @@ pub fn annotated(cfg: &RunConfig) -> String {
             )),
             "[loop]" => Some((
                 "real_budget",
-                "# real_budget = 400         # unset: no cap on real evaluations",
+                "# real_budget = 400         # unset: no cap on real evaluations\n\
+                 # checkpoint_every = 10     # unset: 1 for method = \"model\", 10 for the model-free methods",
             )),
             "[eval]" => Some((
                 "test",
-                "# test = \"../archives/redundant_arm/archive.npz\"   # fixed real test trajectories; unset: none",
+                "# test = \"../archives/redundant_arm/archive.npz\"   # fixed real test trajectories; unset: none\n\
+                 # coverage_cells = 10       # real_coverage grid; unset: 10 per dimension in 2-D, 5 in 3-D",
             )),
             _ => None,
         };

@@ -1,11 +1,25 @@
-//! Experiments: run configurations and the model-based NS loop with checkpoints.
+//! Experiments: run configurations, the engine that runs them with checkpoints, its methods, and
+//! sweeps (grids of runs) with their report.
+//!
+//! - [`config`]: the run configuration (unchecked serde structs, checked by `RunConfig::check`);
+//! - [`engine`]: the executor (budget, stop rules, checkpoints, observers, outputs);
+//! - [`methods`]: `model`, `real-ns`, `random-policies`, `random-actions`;
+//! - [`transfer`]: the transfer rules of the model method;
+//! - [`evaluated`]: the log of every real evaluation; [`metrics`]: what a run reports;
+//! - [`sweep`], [`report`]: grids of runs and their tables.
 
 pub mod config;
+pub mod engine;
+pub mod evaluated;
+pub mod methods;
+pub mod metrics;
 pub(crate) mod nullable;
 pub mod plots;
 pub mod report;
-pub mod run;
 pub mod sweep;
+pub mod test_set;
+pub mod transfer;
 
-pub use config::{CheckedRunConfig, RunConfig, Transfer};
-pub use run::{IterationMetrics, RunProgress, Silent, Summary, run};
+pub use config::{CheckedRunConfig, Method, RunConfig, Transfer};
+pub use engine::{RunProgress, Silent, run};
+pub use metrics::{IterationMetrics, Summary};

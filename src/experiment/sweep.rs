@@ -41,7 +41,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::config::{CheckedRunConfig, RunConfig};
+use super::config::{CheckedRunConfig, RunConfig, apply_set, set_dotted};
 use crate::data::npz::{Array, Npz, write_atomic, write_npz};
 use crate::data::{TestTrajectories, Transitions, trajectory_arrays};
 use crate::env::Env;
@@ -49,7 +49,7 @@ use crate::eval::{ModelClosedLoop, prediction_errors};
 use crate::model::EnsembleModel;
 use crate::ns::EnvEvaluator;
 use crate::policy::{Trajectories, rollout};
-use crate::rng::derive_seed;
+use crate::rng::{Stream, derive_seed};
 use crate::{Error, Result};
 
 /// Keys of `[sweep]` with a meaning of their own; any other key is a swept config key.
@@ -161,19 +161,6 @@ pub fn fnv1a(s: &str) -> u64 {
     h
 }
 
-fn set_dotted(t: &mut toml::Table, key: &str, v: toml::Value) -> std::result::Result<(), String> {
-    let parts: Vec<&str> = key.split('.').collect();
-    let mut cur = t;
-    for p in &parts[..parts.len() - 1] {
-        let e = cur
-            .entry(p.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        cur = e.as_table_mut().ok_or_else(|| format!("'{p}' is not a table"))?;
-    }
-    cur.insert(parts[parts.len() - 1].to_string(), v);
-    Ok(())
-}
-
 /// Flattens nested tables of `[sweep]` (an unquoted `model.hidden = ...`) into dotted keys.
 fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
     for (k, v) in t {
@@ -212,8 +199,23 @@ impl Sweep {
     /// Reads and validates a sweep file; errors name the key. Relative test files are resolved
     /// against the file's folder.
     pub fn from_file(path: &Path) -> Result<Self> {
+        Self::from_file_with(path, &[])
+    }
+
+    /// [`Sweep::from_file`] with `--set key=value` overrides applied to the file's table first
+    /// (run keys and `sweep.*` keys alike: `--set sweep.repetitions=1` replaces the list).
+    pub fn from_file_with(path: &Path, sets: &[String]) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let dir = path.parent().unwrap_or(Path::new("."));
+        let text = if sets.is_empty() {
+            text
+        } else {
+            let mut t: toml::Table = toml::from_str(&text).map_err(|e| Error::bad_file(path, e.message()))?;
+            for set in sets {
+                apply_set(&mut t, set)?;
+            }
+            toml::to_string(&t).map_err(|e| Error::invalid("--set", e.to_string()))?
+        };
         Self::from_toml(&text, dir).map_err(|e| match e {
             Error::Invalid { what, msg } => Error::bad_file(path, format!("{what}: {msg}")),
             other => other,
@@ -846,34 +848,97 @@ fn read_loop(run_dir: &Path, env: &dyn Env) -> Result<LoopResult> {
     })
 }
 
+/// Notes when the bootstrap's gathering ended (the cell's gather time).
+struct Timed<'a> {
+    t0: Instant,
+    at: Option<f64>,
+    inner: &'a mut CellObserver,
+}
+
+impl super::RunProgress for Timed<'_> {
+    fn phase(&mut self, _: usize, _: &str, _: u64) {}
+    fn tick(&mut self, _: &str) {}
+    fn iteration(&mut self, _: &super::IterationMetrics) {}
+    fn gathered(&mut self, tr: &Trajectories) {
+        self.at = Some(self.t0.elapsed().as_secs_f64());
+        self.inner.gathered(tr);
+    }
+}
+
+/// Keeps a histogram of the bootstrap's episodes and their transition count.
+struct CellObserver {
+    bins: usize,
+    env: Box<dyn Env>,
+    seen: Option<(DataHistograms, usize)>,
+}
+
+impl super::RunProgress for CellObserver {
+    fn phase(&mut self, _: usize, _: &str, _: u64) {}
+    fn tick(&mut self, _: &str) {}
+    fn iteration(&mut self, _: &super::IterationMetrics) {}
+    fn gathered(&mut self, tr: &Trajectories) {
+        let mut data = Transitions::new(tr.obs_dim, tr.act_dim);
+        data.extend_from(tr);
+        self.seen = Some((histograms(self.env.as_ref(), tr, self.bins), data.len()));
+    }
+}
+
 /// Runs one cell into `dir/cells/<id>/` and returns its result (not yet written).
+///
+/// A cell is its resolved run configuration on the engine: a full-loop cell is the whole run
+/// (in `cells/<id>/run/`), a prediction-error cell the run's bootstrap alone (gather and the
+/// first training, no search), then the study's prediction errors of the final model on the
+/// shared test trajectories.
 pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) -> Result<CellResult> {
     let t0 = Instant::now();
     let cfg = sw.cell_config(cell)?;
     let c = &cfg.cfg;
     let env = crate::env::make(&c.env.name)?;
     let env = env.as_ref();
-    let init = crate::init::make(&c.init.method, &c.init.options)?;
-    // The streams of `experiment::run`'s bootstrap.
-    let tr = init.gather(env, c.init.episodes, derive_seed(c.seed, 1))?;
-    let hist = histograms(env, &tr, sw.bins);
-    let mut data = Transitions::new(env.obs_dim(), env.act_dim());
-    data.extend_from(&tr);
-    let gather_seconds = t0.elapsed().as_secs_f64();
-    let (model, full_loop) = if sw.full_loop {
-        let rd = dir.join("cells").join(&cell.id).join("run");
-        super::run(&cfg, &rd, true, &mut super::Silent)?;
-        let model = EnsembleModel::load(rd.join("model.mbns"))?;
-        (model, Some(read_loop(&rd, env)?))
-    } else {
-        let seed = derive_seed(derive_seed(c.seed, 2), 0);
-        (
-            crate::model::train(&data, env.name(), &cfg.train, seed, None, &mut |_| {})?,
-            None,
-        )
+    let mut obs = CellObserver {
+        bins: sw.bins,
+        env: crate::env::make(&c.env.name)?,
+        seen: None,
     };
+    let ctx = super::engine::Ctx {
+        cfg: &cfg,
+        env,
+        test: None,
+        budget: c.loop_.real_budget.unwrap_or(usize::MAX),
+    };
+    let p = crate::policy::Controller::new(env.obs_dim(), env.act_dim()).n_params();
+    let mut core = super::engine::Core {
+        done: 0,
+        real_evaluations: 0,
+        metrics: vec![],
+        log: super::evaluated::EvalLog::new(env.bd_bounds(), p, cfg.eval_cells),
+    };
+    let (model, full_loop, gather_seconds) = if sw.full_loop {
+        let rd = dir.join("cells").join(&cell.id).join("run");
+        super::run(&cfg, &rd, true, &mut obs)?;
+        if obs.seen.is_none() {
+            // A resumed run gathered before it was stopped: its bootstrap is gathered again for
+            // the histograms, with the same stream.
+            super::methods::model::bootstrap(&ctx, &mut core, &mut obs)?;
+        }
+        let model = EnsembleModel::load(rd.join("model.mbns"))?;
+        (model, Some(read_loop(&rd, env)?), 0.0)
+    } else {
+        let mut timer = Timed {
+            t0,
+            at: None,
+            inner: &mut obs,
+        };
+        let (_, _, model, _) = super::methods::model::bootstrap(&ctx, &mut core, &mut timer)?;
+        let g = timer.at.unwrap_or(0.0);
+        (model, None, g)
+    };
+    let (hist, transitions) = obs
+        .seen
+        .take()
+        .ok_or_else(|| Error::invalid(format!("cell {}", cell.id), "the bootstrap gathered nothing"))?;
     let train_seconds = t0.elapsed().as_secs_f64() - gather_seconds;
-    let cl = ModelClosedLoop::new(&model, c.loop_.propagation, derive_seed(c.seed, 5));
+    let cl = ModelClosedLoop::new(&model, c.loop_.propagation, Stream::CellTest.seed(c.seed));
     let pe = prediction_errors(&cl, test, &c.eval.horizons)?;
     let eval_seconds = t0.elapsed().as_secs_f64() - gather_seconds - train_seconds;
     let s = &model.summary;
@@ -890,7 +955,7 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) ->
             .iter()
             .map(|(k, v)| (k.clone(), value_text(v)))
             .collect(),
-        transitions: data.len(),
+        transitions,
         train_epochs: s.epochs,
         train_holdout_loss: s.holdout_loss,
         test_trajectories: test.n,

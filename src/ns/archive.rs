@@ -116,6 +116,36 @@ impl Archive {
         }
     }
 
+    /// An archive rebuilt from its parts (a checkpoint): `members` with the novelty and
+    /// generation of each when added, and the threshold strategy's state.
+    ///
+    /// # Panics
+    /// If `novelty` or `generation` does not have one entry per member (an internal bug).
+    #[track_caller]
+    pub fn from_parts(
+        strategy: AddStrategy,
+        members: Trajectories,
+        novelty: Vec<f64>,
+        generation: Vec<u64>,
+        threshold: f64,
+        stall: usize,
+    ) -> Self {
+        assert!(novelty.len() == members.n && generation.len() == members.n);
+        Self {
+            strategy,
+            members,
+            novelty,
+            generation,
+            threshold,
+            stall,
+        }
+    }
+
+    /// Generations in a row without an addition (the threshold strategy's lowering counter).
+    pub fn stall(&self) -> usize {
+        self.stall
+    }
+
     /// Number of members.
     pub fn len(&self) -> usize {
         self.novelty.len()

@@ -31,8 +31,8 @@ pub use emitter::{Emitter, Mutation};
 pub use novelty::Aggregation;
 pub use output::write_outputs;
 pub use search::{
-    CheckedNsConfig, CoverageGrid, GenerationRecord, GenerationView, NsConfig, NsResult, Observer,
-    Population, bench_ns_real, coverage, run, run_observed,
+    CheckedNsConfig, CoverageGrid, Generation, GenerationRecord, GenerationView, NsConfig, NsResult,
+    Observer, Population, Search, bench_ns_real, coverage, run, run_observed,
 };
 
 #[cfg(test)]

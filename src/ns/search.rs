@@ -523,6 +523,289 @@ fn score(
     }
 }
 
+/// A Novelty Search in progress: the archive, the population and the counters after its last
+/// finished generation. [`Search::start`] runs generation 0, [`Search::step`] one more; every
+/// random draw comes from (seed, stream, generation), so a search rebuilt from its parts
+/// ([`Search::from_parts`]) continues exactly as the original would have.
+pub struct Search {
+    cfg: CheckedNsConfig,
+    seed: u64,
+    who: String,
+    p: usize,
+    d: usize,
+    generation: usize,
+    evaluations: u64,
+    archive: Archive,
+    pop: Population,
+    spare: Trajectories,
+    all_grid: CoverageGrid,
+    arch_grid: CoverageGrid,
+}
+
+/// What one generation produced: its record and the batch it evaluated (genomes, trajectories
+/// and descriptors), in evaluation order.
+pub struct Generation {
+    pub record: GenerationRecord,
+    pub evaluated: Trajectories,
+}
+
+impl Search {
+    /// Checks `cfg`, evaluates `mu` uniform genomes (generation 0) and offers them to the archive.
+    pub fn start(
+        env: &dyn Env,
+        evaluator: &mut dyn Evaluator,
+        cfg: &NsConfig,
+        seed: u64,
+    ) -> Result<(Self, Generation)> {
+        let d = env.bd_dim();
+        let cfg = cfg.check(d)?;
+        let p = Controller::new(env.obs_dim(), env.act_dim()).n_params();
+        let [lo, hi] = cfg.bounds;
+        let (mu, k, agg) = (cfg.mu, cfg.k, cfg.novelty_aggregation);
+        let who = evaluator.name().to_string();
+        let t0 = Instant::now();
+        let init_seed = derive_seed(seed, STREAM_INIT);
+        let mut genomes = vec![0.0; mu * p];
+        for (i, g) in genomes.chunks_exact_mut(p).enumerate() {
+            let mut r = task_rng(init_seed, i as u64);
+            for x in g {
+                *x = r.random_range(lo..=hi);
+            }
+        }
+        let te = Instant::now();
+        let ev = evaluator.evaluate(&genomes)?;
+        let eval_seconds = te.elapsed().as_secs_f64();
+        check_evaluation(&ev, mu, p, d, agg, &who)?;
+        let members = ev.members.map(|m| (m.members, m.data));
+        let tn = Instant::now();
+        let nov = if cfg.warmup {
+            vec![0.0; mu]
+        } else {
+            score(&[], &ev.trajectories.bd, members.as_ref(), d, k, agg)
+        };
+        let novelty_seconds = tn.elapsed().as_secs_f64();
+        let archive = Archive::new(cfg.archive, &ev.trajectories);
+        let pop = Population {
+            trajectories: ev.trajectories,
+            novelty: nov,
+            born: vec![0; mu],
+            members,
+        };
+        let spare = empty_like(&pop.trajectories);
+        let mut s = Self {
+            all_grid: CoverageGrid::new(env.bd_bounds(), cfg.cells()),
+            arch_grid: CoverageGrid::new(env.bd_bounds(), cfg.cells()),
+            cfg,
+            seed,
+            who,
+            p,
+            d,
+            generation: 0,
+            evaluations: mu as u64,
+            archive,
+            pop,
+            spare,
+        };
+        let mut ar = task_rng(derive_seed(seed, STREAM_ARCHIVE), 0);
+        let added = s.archive.add(&s.pop.trajectories, &s.pop.novelty, 0, &mut ar);
+        s.arch_grid.insert(&gather_bd(&s.pop.trajectories.bd, d, &added));
+        s.all_grid.insert(&s.pop.trajectories.bd);
+        let record = s.record(t0, eval_seconds, novelty_seconds);
+        let evaluated = s.pop.trajectories.clone();
+        Ok((s, Generation { record, evaluated }))
+    }
+
+    /// A search continuing after generation `generation`, from its archive and population and
+    /// every descriptor it evaluated so far (`evaluated_bd`, for the evaluated coverage).
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_parts(
+        env: &dyn Env,
+        evaluator: &dyn Evaluator,
+        cfg: &NsConfig,
+        seed: u64,
+        generation: usize,
+        evaluations: u64,
+        archive: Archive,
+        population: Population,
+        evaluated_bd: &[f64],
+    ) -> Result<Self> {
+        let d = env.bd_dim();
+        let cfg = cfg.check(d)?;
+        let p = Controller::new(env.obs_dim(), env.act_dim()).n_params();
+        if population.trajectories.n != cfg.mu || population.trajectories.n_params != p {
+            return Err(Error::invalid(
+                "ns population",
+                format!(
+                    "{} rows of {} parameters, expected {} of {p}",
+                    population.trajectories.n, population.trajectories.n_params, cfg.mu
+                ),
+            ));
+        }
+        let mut all_grid = CoverageGrid::new(env.bd_bounds(), cfg.cells());
+        all_grid.insert(evaluated_bd);
+        let mut arch_grid = CoverageGrid::new(env.bd_bounds(), cfg.cells());
+        arch_grid.insert(archive.bd());
+        Ok(Self {
+            spare: empty_like(&population.trajectories),
+            cfg,
+            seed,
+            who: evaluator.name().to_string(),
+            p,
+            d,
+            generation,
+            evaluations,
+            archive,
+            pop: population,
+            all_grid,
+            arch_grid,
+        })
+    }
+
+    /// The last finished generation.
+    pub fn generation(&self) -> usize {
+        self.generation
+    }
+
+    /// Controllers evaluated so far.
+    pub fn evaluations(&self) -> u64 {
+        self.evaluations
+    }
+
+    /// The archive.
+    pub fn archive(&self) -> &Archive {
+        &self.archive
+    }
+
+    /// The current population.
+    pub fn population(&self) -> &Population {
+        &self.pop
+    }
+
+    fn record(&self, tg: Instant, eval_seconds: f64, novelty_seconds: f64) -> GenerationRecord {
+        let mu = self.cfg.mu;
+        GenerationRecord {
+            generation: self.generation,
+            archive_size: self.archive.len(),
+            coverage: self.arch_grid.coverage(),
+            coverage_evaluated: self.all_grid.coverage(),
+            mean_novelty: self.pop.novelty.iter().sum::<f64>() / mu as f64,
+            max_novelty: self.pop.novelty.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            evaluations: self.evaluations,
+            eval_seconds,
+            novelty_seconds,
+            seconds: tg.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// Runs the next generation with `lambda` offspring ([`NsConfig::lambda`], or fewer where a
+    /// budget cuts the last generation; the offspring are then a prefix of the full batch).
+    pub fn step(&mut self, evaluator: &mut dyn Evaluator, lambda: usize) -> Result<Generation> {
+        let (mu, k, agg, p, d) = (
+            self.cfg.mu,
+            self.cfg.k,
+            self.cfg.novelty_aggregation,
+            self.p,
+            self.d,
+        );
+        let generation = self.generation + 1;
+        let tg = Instant::now();
+        let emitter = Emitter {
+            mutation: self.cfg.mutation,
+            bounds: self.cfg.bounds,
+        };
+        let (offspring, _) = emitter.ask(
+            &self.pop.trajectories.params,
+            p,
+            lambda,
+            derive_seed(self.seed, STREAM_EMIT),
+            generation as u64,
+        );
+        let te = Instant::now();
+        let ev = evaluator.evaluate(&offspring)?;
+        let eval_seconds = te.elapsed().as_secs_f64();
+        check_evaluation(&ev, lambda, p, d, agg, &self.who)?;
+        let pop = &mut self.pop;
+        if ev.members.is_some() != pop.members.is_some() {
+            return Err(Error::invalid(
+                format!("evaluator {}", self.who),
+                "per-member descriptors given for some batches only",
+            ));
+        }
+        self.evaluations += lambda as u64;
+        let off = ev.trajectories;
+        let off_members = ev.members.map(|m| (m.members, m.data));
+        // Score parents + offspring against archive ∪ parents ∪ offspring.
+        let tn = Instant::now();
+        let mut bd = pop.trajectories.bd.clone();
+        bd.extend_from_slice(&off.bd);
+        let picks_all: Vec<(u8, usize)> = (0..mu)
+            .map(|i| (0, i))
+            .chain((0..lambda).map(|i| (1, i)))
+            .collect();
+        let all_members = match (&pop.members, &off_members) {
+            (Some(a), Some(b)) => Some(gather_members(a, b, mu, lambda, d, &picks_all)),
+            _ => None,
+        };
+        let nov = if self.cfg.warmup && self.archive.len() < k {
+            vec![0.0; mu + lambda]
+        } else {
+            score(self.archive.bd(), &bd, all_members.as_ref(), d, k, agg)
+        };
+        let novelty_seconds = tn.elapsed().as_secs_f64();
+        // Offer the offspring to the archive.
+        let mut ar = task_rng(derive_seed(self.seed, STREAM_ARCHIVE), generation as u64);
+        let added = self.archive.add(&off, &nov[mu..], generation as u64, &mut ar);
+        self.arch_grid.insert(&gather_bd(&off.bd, d, &added));
+        self.all_grid.insert(&off.bd);
+        // The mu most novel survive; a stable sort keeps parents first on ties.
+        let mut order: Vec<usize> = (0..mu + lambda).collect();
+        order.sort_by(|&a, &b| nov[b].total_cmp(&nov[a]));
+        order.truncate(mu);
+        let picks: Vec<(u8, usize)> = order.iter().map(|&j| picks_all[j]).collect();
+        let born: Vec<u64> = picks
+            .iter()
+            .map(|&(w, i)| if w == 0 { pop.born[i] } else { generation as u64 })
+            .collect();
+        let members = match (&pop.members, &off_members) {
+            (Some(a), Some(b)) => Some(gather_members(a, b, mu, lambda, d, &picks)),
+            _ => None,
+        };
+        // Survivors are copied into the spare buffers (reused: no fresh pages each generation).
+        gather2_into(&mut self.spare, &pop.trajectories, &off, &picks);
+        std::mem::swap(&mut self.spare, &mut pop.trajectories);
+        pop.novelty = order.iter().map(|&j| nov[j]).collect();
+        pop.born = born;
+        pop.members = members;
+        self.generation = generation;
+        let record = self.record(tg, eval_seconds, novelty_seconds);
+        Ok(Generation {
+            record,
+            evaluated: off,
+        })
+    }
+
+    /// The search's result, with the records and evaluated descriptors its caller kept.
+    fn finish(
+        self,
+        records: Vec<GenerationRecord>,
+        evaluated_bd: Vec<f64>,
+        evaluated_generation: Vec<u64>,
+        seconds: f64,
+    ) -> NsResult {
+        NsResult {
+            config: self.cfg.resolved().clone(),
+            seed: self.seed,
+            evaluator: self.who,
+            archive: self.archive,
+            population: self.pop,
+            records,
+            evaluated_bd,
+            evaluated_generation,
+            seconds,
+        }
+    }
+}
+
 /// Runs Novelty Search, calling `observer` after every generation.
 ///
 /// `env` gives the controller's dimensions and the descriptor bounds; `evaluator` runs the
@@ -536,163 +819,31 @@ pub fn run_observed(
     observer: &mut dyn Observer,
 ) -> Result<NsResult> {
     let start = Instant::now();
-    let d = env.bd_dim();
-    let cfg = cfg.check(d)?;
-    let p = Controller::new(env.obs_dim(), env.act_dim()).n_params();
-    let [lo, hi] = cfg.bounds;
-    let (mu, lambda, k, agg) = (cfg.mu, cfg.lambda, cfg.k, cfg.novelty_aggregation);
-    let who = evaluator.name().to_string();
-    let emitter = Emitter {
-        mutation: cfg.mutation,
-        bounds: cfg.bounds,
-    };
-    let mut all_grid = CoverageGrid::new(env.bd_bounds(), cfg.cells());
-    let mut arch_grid = CoverageGrid::new(env.bd_bounds(), cfg.cells());
+    let (mut search, mut g) = Search::start(env, evaluator, cfg, seed)?;
+    let (generations, lambda) = (search.cfg.generations, search.cfg.lambda);
+    let mut records = Vec::new();
     let mut evaluated_bd = Vec::new();
     let mut evaluated_generation = Vec::new();
-    let mut records = Vec::new();
-
-    // Generation 0: uniform genomes.
-    let t0 = Instant::now();
-    let init_seed = derive_seed(seed, STREAM_INIT);
-    let mut genomes = vec![0.0; mu * p];
-    for (i, g) in genomes.chunks_exact_mut(p).enumerate() {
-        let mut r = task_rng(init_seed, i as u64);
-        for x in g {
-            *x = r.random_range(lo..=hi);
-        }
-    }
-    let te = Instant::now();
-    let ev = evaluator.evaluate(&genomes)?;
-    let mut eval_seconds = te.elapsed().as_secs_f64();
-    check_evaluation(&ev, mu, p, d, agg, &who)?;
-    let members = ev.members.map(|m| (m.members, m.data));
-    let tn = Instant::now();
-    let nov = if cfg.warmup {
-        vec![0.0; mu]
-    } else {
-        score(&[], &ev.trajectories.bd, members.as_ref(), d, k, agg)
-    };
-    let mut novelty_seconds = tn.elapsed().as_secs_f64();
-    let mut archive = Archive::new(cfg.archive, &ev.trajectories);
-    let mut pop = Population {
-        trajectories: ev.trajectories,
-        novelty: nov,
-        born: vec![0; mu],
-        members,
-    };
-    let mut evaluations = mu as u64;
-    let mut spare = empty_like(&pop.trajectories);
-
-    let mut tg = t0;
-    for generation in 0..=cfg.generations {
-        if generation > 0 {
-            tg = Instant::now();
-            let (offspring, _) = emitter.ask(
-                &pop.trajectories.params,
-                p,
-                lambda,
-                derive_seed(seed, STREAM_EMIT),
-                generation as u64,
-            );
-            let te = Instant::now();
-            let ev = evaluator.evaluate(&offspring)?;
-            eval_seconds = te.elapsed().as_secs_f64();
-            check_evaluation(&ev, lambda, p, d, agg, &who)?;
-            if ev.members.is_some() != pop.members.is_some() {
-                return Err(Error::invalid(
-                    format!("evaluator {who}"),
-                    "per-member descriptors given for some batches only",
-                ));
-            }
-            evaluations += lambda as u64;
-            let off = ev.trajectories;
-            let off_members = ev.members.map(|m| (m.members, m.data));
-            // Score parents + offspring against archive ∪ parents ∪ offspring.
-            let tn = Instant::now();
-            let mut bd = pop.trajectories.bd.clone();
-            bd.extend_from_slice(&off.bd);
-            let picks_all: Vec<(u8, usize)> = (0..mu)
-                .map(|i| (0, i))
-                .chain((0..lambda).map(|i| (1, i)))
-                .collect();
-            let all_members = match (&pop.members, &off_members) {
-                (Some(a), Some(b)) => Some(gather_members(a, b, mu, lambda, d, &picks_all)),
-                _ => None,
-            };
-            let nov = if cfg.warmup && archive.len() < k {
-                vec![0.0; mu + lambda]
-            } else {
-                score(archive.bd(), &bd, all_members.as_ref(), d, k, agg)
-            };
-            novelty_seconds = tn.elapsed().as_secs_f64();
-            // Offer the offspring to the archive.
-            let mut ar = task_rng(derive_seed(seed, STREAM_ARCHIVE), generation as u64);
-            let added = archive.add(&off, &nov[mu..], generation as u64, &mut ar);
-            arch_grid.insert(&gather_bd(&off.bd, d, &added));
-            all_grid.insert(&off.bd);
-            evaluated_bd.extend_from_slice(&off.bd);
-            evaluated_generation.extend(std::iter::repeat_n(generation as u64, lambda));
-            // The mu most novel survive; a stable sort keeps parents first on ties.
-            let mut order: Vec<usize> = (0..mu + lambda).collect();
-            order.sort_by(|&a, &b| nov[b].total_cmp(&nov[a]));
-            order.truncate(mu);
-            let picks: Vec<(u8, usize)> = order.iter().map(|&j| picks_all[j]).collect();
-            let born: Vec<u64> = picks
-                .iter()
-                .map(|&(w, i)| if w == 0 { pop.born[i] } else { generation as u64 })
-                .collect();
-            let members = match (&pop.members, &off_members) {
-                (Some(a), Some(b)) => Some(gather_members(a, b, mu, lambda, d, &picks)),
-                _ => None,
-            };
-            // Survivors are copied into the spare buffers (reused: no fresh pages each generation).
-            gather2_into(&mut spare, &pop.trajectories, &off, &picks);
-            std::mem::swap(&mut spare, &mut pop.trajectories);
-            pop.novelty = order.iter().map(|&j| nov[j]).collect();
-            pop.born = born;
-            pop.members = members;
-        } else {
-            let mut ar = task_rng(derive_seed(seed, STREAM_ARCHIVE), 0);
-            let added = archive.add(&pop.trajectories, &pop.novelty, 0, &mut ar);
-            arch_grid.insert(&gather_bd(&pop.trajectories.bd, d, &added));
-            all_grid.insert(&pop.trajectories.bd);
-            evaluated_bd.extend_from_slice(&pop.trajectories.bd);
-            evaluated_generation.extend(std::iter::repeat_n(0, mu));
-        }
-        let rec = GenerationRecord {
-            generation,
-            archive_size: archive.len(),
-            coverage: arch_grid.coverage(),
-            coverage_evaluated: all_grid.coverage(),
-            mean_novelty: pop.novelty.iter().sum::<f64>() / mu as f64,
-            max_novelty: pop.novelty.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-            evaluations,
-            eval_seconds,
-            novelty_seconds,
-            seconds: tg.elapsed().as_secs_f64(),
-        };
+    loop {
+        evaluated_bd.extend_from_slice(&g.evaluated.bd);
+        evaluated_generation.extend(std::iter::repeat_n(search.generation as u64, g.evaluated.n));
         let flow = observer.observe(&GenerationView {
-            record: &rec,
-            archive: &archive,
-            population: &pop,
+            record: &g.record,
+            archive: &search.archive,
+            population: &search.pop,
         })?;
-        records.push(rec);
-        if flow.is_break() {
+        records.push(g.record);
+        if flow.is_break() || search.generation >= generations {
             break;
         }
+        g = search.step(evaluator, lambda)?;
     }
-    Ok(NsResult {
-        config: cfg.resolved().clone(),
-        seed,
-        evaluator: who,
-        archive,
-        population: pop,
+    Ok(search.finish(
         records,
         evaluated_bd,
         evaluated_generation,
-        seconds: start.elapsed().as_secs_f64(),
-    })
+        start.elapsed().as_secs_f64(),
+    ))
 }
 
 fn gather_bd(bd: &[f64], d: usize, keep: &[bool]) -> Vec<f64> {

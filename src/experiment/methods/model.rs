@@ -1,0 +1,367 @@
+//! `model`: model-based Novelty Search. Bootstrap (gather with the initializer, train), then per
+//! iteration: NS on the model, the transfer rule picks who goes to the real system, their real
+//! evaluations join the data, retrain for the next search.
+
+use std::path::Path;
+use std::time::Instant;
+
+use super::{read_traj, traj_arrays};
+use crate::data::npz::write_npz;
+use crate::data::{TestTrajectories, Transitions, read_transitions, transition_arrays};
+use crate::env::Env;
+use crate::eval::{ModelClosedLoop, prediction_errors};
+use crate::experiment::config::CheckedRunConfig;
+use crate::experiment::engine::{Core, Ctx, Method, RunProgress, to_json};
+use crate::experiment::metrics::{HorizonSummary, IterationMetrics, bd_distances, quartiles, summaries};
+use crate::experiment::test_set::TestSet;
+use crate::experiment::transfer::TransferRule;
+use crate::model::{EnsembleModel, ModelEvaluator, Propagator, train};
+use crate::ns::traj::{append_rows, empty_like};
+use crate::ns::{Aggregation, CoverageGrid, NsResult};
+use crate::policy::{EnvEvaluator, Evaluator, Trajectories};
+use crate::rng::Stream;
+use crate::{Error, Result};
+
+/// The model method's state.
+pub struct ModelMethod {
+    data: Transitions,
+    model: EnsembleModel,
+    /// Every real evaluation of a transferred individual, with the iteration that made it.
+    real: Trajectories,
+    real_iteration: Vec<u64>,
+    model_archive: Option<Trajectories>,
+    /// Epochs/loss/time of the model trained for the next search.
+    pending_train: (usize, f64, f64),
+    rule: Box<dyn TransferRule>,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ModelState {
+    pending_epochs: usize,
+    #[serde(with = "crate::experiment::nullable")]
+    pending_holdout_loss: f64,
+    pending_seconds: f64,
+    has_model_archive: bool,
+}
+
+/// Epochs, holdout loss and seconds of a training.
+pub(crate) type TrainInfo = (usize, f64, f64);
+
+/// Trains a model for iteration `k`'s search on `data`; returns it with (epochs, holdout loss,
+/// seconds).
+pub(crate) fn train_model(
+    cfg: &CheckedRunConfig,
+    env: &dyn Env,
+    data: &Transitions,
+    k: usize,
+    warm: Option<&EnsembleModel>,
+    progress: &mut dyn RunProgress,
+) -> Result<(EnsembleModel, (usize, f64, f64))> {
+    let t0 = Instant::now();
+    let max_epochs = cfg.train.max_epochs.unwrap_or(0) as u64;
+    progress.phase(k, "train", max_epochs);
+    let seed = Stream::Train(k as u64).seed(cfg.cfg.seed);
+    let model = train(data, env.name(), &cfg.train, seed, warm, &mut |e| {
+        progress.tick(&format!("epoch {} holdout {:.4}", e.epoch, e.holdout_loss))
+    })?;
+    let s = &model.summary;
+    let info = (s.epochs, s.holdout_loss, t0.elapsed().as_secs_f64());
+    Ok((model, info))
+}
+
+/// The bootstrap: the initializer's episodes (counted as real evaluations, iteration −1), their
+/// transitions and the first model trained on them, with (epochs, holdout loss, seconds). The
+/// model method starts with it; a sweep's prediction-error cell is exactly this.
+pub(crate) fn bootstrap(
+    ctx: &Ctx,
+    core: &mut Core,
+    progress: &mut dyn RunProgress,
+) -> Result<(Trajectories, Transitions, EnsembleModel, TrainInfo)> {
+    let c = &ctx.cfg.cfg;
+    let init = crate::init::make(&c.init.method, &c.init.options)?;
+    let tr = init.gather(ctx.env, c.init.episodes, Stream::Gather.seed(c.seed))?;
+    core.spend(&tr, -1);
+    progress.gathered(&tr);
+    let mut data = Transitions::new(ctx.env.obs_dim(), ctx.env.act_dim());
+    data.extend_from(&tr);
+    let (model, info) = train_model(ctx.cfg, ctx.env, &data, 0, None, progress)?;
+    Ok((tr, data, model, info))
+}
+
+/// Descriptor-error quartiles and prediction errors of `model` on the test set in iteration `k`.
+fn test_metrics(
+    cfg: &CheckedRunConfig,
+    env: &dyn Env,
+    model: &EnsembleModel,
+    test: &TestSet,
+    k: usize,
+) -> Result<((f64, f64, f64), Vec<HorizonSummary>)> {
+    let c = &cfg.cfg;
+    let k = k as u64;
+    let mut ev = ModelEvaluator::new(
+        model,
+        env,
+        c.loop_.propagation,
+        false,
+        Stream::Test(k).seed(c.seed),
+    )?
+    .with_termination(c.loop_.model_termination)
+    .with_projection(c.loop_.model_projection);
+    let pred = ev.evaluate(&test.traj.params)?.trajectories;
+    let err = bd_distances(&pred.bd, &test.bd, env.bd_dim());
+    let cl = ModelClosedLoop::new(model, c.loop_.propagation, Stream::TestLoop(k).seed(c.seed));
+    let pe = summaries(&prediction_errors(&cl, &test.traj, &c.eval.horizons)?.horizons);
+    Ok((quartiles(&err), pe))
+}
+
+fn mean_disagreement(model: &EnsembleModel, tr: &Trajectories) -> f64 {
+    if tr.n == 0 || model.members() < 2 {
+        return 0.0;
+    }
+    let (o, a) = (tr.obs_dim, tr.act_dim);
+    let mut obs = vec![];
+    let mut act = vec![];
+    for i in 0..tr.n {
+        let s = tr.states_of(i);
+        let ac = tr.actions_of(i);
+        for t in 0..tr.lengths[i] {
+            obs.extend_from_slice(&s[t * o..(t + 1) * o]);
+            act.extend_from_slice(&ac[t * a..(t + 1) * a]);
+        }
+    }
+    let n = obs.len() / o;
+    if n == 0 {
+        return 0.0;
+    }
+    let mut prop = Propagator::new(model, n, crate::model::Propagation::Mean);
+    let mut d = vec![0.0; n];
+    prop.disagreement(&obs, &act, &mut d);
+    d.iter().sum::<f64>() / n as f64
+}
+
+impl ModelMethod {
+    /// The bootstrap: the initializer's data and the first model.
+    pub fn start(ctx: &Ctx, core: &mut Core, progress: &mut dyn RunProgress) -> Result<Self> {
+        let (_, data, model, info) = bootstrap(ctx, core, progress)?;
+        let p = crate::policy::Controller::new(ctx.env.obs_dim(), ctx.env.act_dim()).n_params();
+        Ok(Self {
+            data,
+            model,
+            real: Trajectories::empty(ctx.env, 0, p),
+            real_iteration: vec![],
+            model_archive: None,
+            pending_train: info,
+            rule: ctx.cfg.cfg.loop_.transfer.rule(ctx.cfg),
+        })
+    }
+
+    /// The state saved in checkpoint folder `dir`.
+    pub fn load(ctx: &Ctx, dir: &Path) -> Result<Self> {
+        let sp = dir.join("model.json");
+        let text = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
+        let ms: ModelState = serde_json::from_str(&text).map_err(|e| Error::json(&sp, e))?;
+        let (real, real_iteration) = read_traj(&dir.join("real.npz"), ctx.env)?;
+        let model_archive = if ms.has_model_archive {
+            Some(read_traj(&dir.join("model_archive.npz"), ctx.env)?.0)
+        } else {
+            None
+        };
+        Ok(Self {
+            data: read_transitions(dir.join("data.npz"))?,
+            model: EnsembleModel::load(dir.join("model.mbns"))?,
+            real,
+            real_iteration,
+            model_archive,
+            pending_train: (ms.pending_epochs, ms.pending_holdout_loss, ms.pending_seconds),
+            rule: ctx.cfg.cfg.loop_.transfer.rule(ctx.cfg),
+        })
+    }
+
+    /// The model the next search runs on.
+    pub fn model(&self) -> &EnsembleModel {
+        &self.model
+    }
+}
+
+impl Method for ModelMethod {
+    fn step(
+        &mut self,
+        ctx: &Ctx,
+        core: &mut Core,
+        progress: &mut dyn RunProgress,
+    ) -> Result<IterationMetrics> {
+        let (cfg, env) = (ctx.cfg, ctx.env);
+        let c = &cfg.cfg;
+        let k = core.done;
+        // Search on the model.
+        let t0 = Instant::now();
+        progress.phase(k, "search", c.ns.generations as u64 + 1);
+        let mut ev = ModelEvaluator::new(
+            &self.model,
+            env,
+            c.loop_.propagation,
+            c.ns.novelty_aggregation != Aggregation::MeanPrediction,
+            Stream::ModelEval(k as u64).seed(c.seed),
+        )?
+        .with_termination(c.loop_.model_termination)
+        .with_projection(c.loop_.model_projection);
+        let res: NsResult = crate::ns::run(
+            env,
+            &mut ev,
+            &c.ns,
+            Stream::Search(k as u64).seed(c.seed),
+            &mut |r| progress.tick(&format!("gen {} archive {}", r.generation, r.archive_size)),
+        )?;
+        let search_seconds = t0.elapsed().as_secs_f64();
+        let archive = res.archive.trajectories();
+
+        // The same model on the fixed test set.
+        let t2 = Instant::now();
+        let ((tq1, tmed, tq3), test_pe) = match ctx.test {
+            Some(t) => test_metrics(cfg, env, &self.model, t, k)?,
+            None => ((f64::NAN, f64::NAN, f64::NAN), vec![]),
+        };
+        let test_seconds = t2.elapsed().as_secs_f64();
+
+        // Choose who goes to the real environment.
+        let rows = self.rule.select(&res, core.left(ctx));
+        let mut chosen = empty_like(archive);
+        append_rows(&mut chosen, archive, &rows);
+
+        // Evaluate for real.
+        let t1 = Instant::now();
+        progress.phase(k, "real", 1);
+        let real = EnvEvaluator::new(env).evaluate(&chosen.params)?.trajectories;
+        let real_eval_seconds = t1.elapsed().as_secs_f64();
+
+        // Metrics of this iteration, against the real archive before it grows.
+        let d = env.bd_dim();
+        let grid_cells = cfg.ns.cells().max(1);
+        let bd_err = bd_distances(&chosen.bd, &real.bd, d);
+        let (q1, med, q3) = quartiles(&bd_err);
+        let grid = CoverageGrid::new(env.bd_bounds(), grid_cells);
+        let held: std::collections::HashSet<usize> = self
+            .real
+            .bd
+            .chunks_exact(d)
+            .filter_map(|b| grid.cell(b))
+            .collect();
+        let novel = |bd: &[f64]| grid.cell(bd).is_none_or(|c| !held.contains(&c));
+        let mut conf = [0usize; 4];
+        for i in 0..real.n {
+            let (nm, nr) = (novel(chosen.bd_of(i)), novel(real.bd_of(i)));
+            conf[match (nm, nr) {
+                (true, true) => 0,
+                (true, false) => 1,
+                (false, true) => 2,
+                (false, false) => 3,
+            }] += 1;
+        }
+        let test = TestTrajectories::from_trajectories(&real);
+        let cl = ModelClosedLoop::new(
+            &self.model,
+            c.loop_.propagation,
+            Stream::ModelLoop(k as u64).seed(c.seed),
+        );
+        let pe = if real.n > 0 {
+            summaries(&prediction_errors(&cl, &test, &c.eval.horizons)?.horizons)
+        } else {
+            vec![]
+        };
+        let disagreement = mean_disagreement(&self.model, &chosen);
+
+        core.spend(&real, k as i64);
+        let all: Vec<usize> = (0..real.n).collect();
+        append_rows(&mut self.real, &real, &all);
+        self.real_iteration.extend(std::iter::repeat_n(k as u64, real.n));
+        self.data.extend_from(&real);
+        let mut cov = CoverageGrid::new(env.bd_bounds(), grid_cells);
+        cov.insert(&self.real.bd);
+        let mut mcov = CoverageGrid::new(env.bd_bounds(), grid_cells);
+        mcov.insert(&archive.bd);
+        let (train_epochs, train_holdout_loss, train_seconds) = self.pending_train;
+        let m = IterationMetrics {
+            iteration: k,
+            real_evaluations: core.real_evaluations,
+            real_archive_size: self.real.n,
+            real_archive_coverage: cov.coverage(),
+            transferred: real.n,
+            bd_error_median: med,
+            bd_error_q1: q1,
+            bd_error_q3: q3,
+            prediction_errors: pe,
+            test_bd_error_median: tmed,
+            test_bd_error_q1: tq1,
+            test_bd_error_q3: tq3,
+            test_prediction_errors: test_pe,
+            disagreement,
+            novel_model_and_real: conf[0],
+            novel_model_only: conf[1],
+            novel_real_only: conf[2],
+            novel_neither: conf[3],
+            model_archive_coverage: mcov.coverage(),
+            model_archive_size: archive.n,
+            transitions: self.data.len(),
+            train_epochs,
+            train_holdout_loss,
+            train_seconds,
+            search_seconds,
+            real_eval_seconds,
+            test_seconds,
+            real_coverage: f64::NAN,
+        };
+        self.model_archive = Some(archive.clone());
+
+        // Retrain for the next search, if there is one.
+        self.pending_train = (0, f64::NAN, 0.0);
+        let next = k + 1;
+        if ctx.continues(next, core.real_evaluations) && next.is_multiple_of(c.loop_.retrain_every) {
+            let warm = if c.loop_.warm_start {
+                Some(&self.model)
+            } else {
+                None
+            };
+            let (model, info) = train_model(cfg, env, &self.data, next, warm, progress)?;
+            self.model = model;
+            self.pending_train = info;
+        }
+        Ok(m)
+    }
+
+    fn save(&self, t: &Path) -> Result<()> {
+        write_npz(t.join("data.npz"), &transition_arrays(&self.data))?;
+        self.model.save(t.join("model.mbns"))?;
+        write_npz(t.join("real.npz"), &traj_arrays(&self.real, &self.real_iteration))?;
+        if let Some(ma) = &self.model_archive {
+            write_npz(t.join("model_archive.npz"), &traj_arrays(ma, &vec![0; ma.n]))?;
+        }
+        let ms = ModelState {
+            pending_epochs: self.pending_train.0,
+            pending_holdout_loss: self.pending_train.1,
+            pending_seconds: self.pending_train.2,
+            has_model_archive: self.model_archive.is_some(),
+        };
+        let sp = t.join("model.json");
+        std::fs::write(&sp, to_json(&sp, &ms)?).map_err(|e| Error::io(&sp, e))
+    }
+
+    fn write_outputs(&self, _: &Ctx, d: &Path) -> Result<()> {
+        write_npz(
+            d.join("archive.npz"),
+            &traj_arrays(&self.real, &self.real_iteration),
+        )?;
+        if let Some(ma) = &self.model_archive {
+            write_npz(d.join("model_archive.npz"), &traj_arrays(ma, &vec![0; ma.n]))?;
+        }
+        write_npz(d.join("data.npz"), &transition_arrays(&self.data))?;
+        self.model.save(d.join("model.mbns"))
+    }
+
+    fn real_archive_bd(&self) -> &[f64] {
+        &self.real.bd
+    }
+
+    fn init_name(&self, ctx: &Ctx) -> String {
+        ctx.cfg.cfg.init.method.clone()
+    }
+}
