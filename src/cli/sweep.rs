@@ -27,6 +27,10 @@ pub struct SweepArgs {
     /// The `mbns` binary the emitted Slurm script runs (default: this one, by its absolute path).
     #[arg(long, value_name = "PATH", requires = "emit_slurm")]
     mbns_binary: Option<PathBuf>,
+    /// Override a key of the sweep file (repeatable), run keys or `sweep.*` keys:
+    /// `--set sweep.repetitions=1 --set model.members=2`. Values are TOML; a bare word is a string.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -66,7 +70,7 @@ impl SweepProgress for Bar {
 }
 
 pub fn sweep(a: SweepArgs, quiet: bool) -> Result<()> {
-    let sw = Sweep::from_file(&a.config)?;
+    let sw = Sweep::from_file_with(&a.config, &a.set)?;
     let shard: Option<Shard> = a.shard.as_deref().map(str::parse).transpose()?;
     let stem = a.config.file_stem().and_then(|s| s.to_str()).unwrap_or("sweep");
     let dir = a.out.unwrap_or_else(|| PathBuf::from("sweeps").join(stem));
@@ -82,7 +86,7 @@ pub fn sweep(a: SweepArgs, quiet: bool) -> Result<()> {
             Some(b) => std::fs::canonicalize(b).with_context(|| format!("--mbns-binary {}", b.display()))?,
             None => std::env::current_exe().context("locating the running mbns binary")?,
         };
-        let text = sweep::slurm_script(&bin, &cfg, &out, n);
+        let text = sweep::slurm_script(&bin, &cfg, &out, n, &a.set);
         crate::data::npz::write_atomic(&p, |w| std::io::Write::write_all(w, text.as_bytes()))?;
         eprintln!(
             "{} cells in {n} shards → {}\nsubmit: sbatch {}\nthen, when every task has finished: mbns report {}",
