@@ -5,6 +5,7 @@
 
 mod bench;
 mod pipeline;
+mod plot;
 mod progress;
 mod sweep;
 
@@ -46,6 +47,8 @@ enum Cmd {
     Sweep(sweep::SweepArgs),
     /// Merge a sweep's cells into results.csv, report.md (the study's tables) and PNG plots.
     Report(sweep::ReportArgs),
+    /// PNG figures of a run or NS folder: coverage, descriptor map, imagination gap, learning, behaviours.
+    Plot(plot::PlotArgs),
     /// Measure speed; prints a table, or one JSON object per line with --json.
     Bench(bench::BenchArgs),
 }
@@ -150,6 +153,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Run(a) => pipeline::run(a, cli.quiet),
         Cmd::Sweep(a) => sweep::sweep(a, cli.quiet),
         Cmd::Report(a) => sweep::report(a, cli.quiet),
+        Cmd::Plot(a) => plot::plot(a, cli.quiet),
         Cmd::Bench(a) => bench::run(a),
     }
 }

@@ -7,7 +7,10 @@
 //! Adding an environment: one file implementing [`Env`], one line in [`REGISTRY`].
 
 pub mod ball_in_cup;
+pub mod layout;
 pub mod redundant_arm;
+
+pub use layout::Layout;
 
 use crate::{Error, Result};
 
@@ -46,6 +49,17 @@ pub trait Env: Send + Sync {
     /// angles). Applied after every model step when asked for. Default: nothing.
     fn project_predicted(&self, obs: &mut [f64]) {
         let _ = obs;
+    }
+    /// The fixed geometry around the descriptor space, for plots. Default: the layout known for
+    /// this registry name, if any.
+    fn layout(&self) -> Option<Layout> {
+        layout::by_name(self.name())
+    }
+    /// The body's points in observation `obs`, for drawing it (the arm's joint points, base
+    /// first). Default: none.
+    fn body_points(&self, obs: &[f64]) -> Vec<[f64; 2]> {
+        let _ = obs;
+        Vec::new()
     }
 }
 

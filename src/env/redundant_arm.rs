@@ -527,6 +527,19 @@ impl Env for RedundantArm {
         let (x, y) = self.with_obs_points(obs, |xs, ys| (xs[n], ys[n]));
         (obs[n], obs[n + 1]) = (x, y);
     }
+    fn layout(&self) -> Option<super::Layout> {
+        Some(super::Layout::Arm(super::layout::ArmLayout {
+            joints: self.n,
+            base: BASE,
+            reach: self.seg * self.n as f64,
+            arena: [[0.0, 1.0], [0.0, 1.0]],
+            walls: self.rects.clone(),
+        }))
+    }
+    /// The joint points of `theta = obs * pi`.
+    fn body_points(&self, obs: &[f64]) -> Vec<[f64; 2]> {
+        self.with_obs_points(obs, |xs, ys| xs.iter().zip(ys).map(|(&x, &y)| [x, y]).collect())
+    }
     fn name(&self) -> &str {
         if self.walls {
             "redundant_arm"

@@ -2,6 +2,7 @@
 
 pub mod config;
 pub(crate) mod nullable;
+pub mod plot;
 pub mod plots;
 pub mod report;
 pub mod run;

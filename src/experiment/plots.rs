@@ -14,7 +14,7 @@ use crate::{Error, Result};
 static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
 
-fn register_font() {
+pub(crate) fn register_font() {
     REGISTER.call_once(|| {
         // The font is shipped with the crate; registering it cannot fail for a valid TTF.
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
