@@ -98,7 +98,7 @@ fn arm(p: &PlotInput, chosen: &[usize], figs: &mut Pending, title: &str, sub: &s
             ("at the last step".to_string(), Mark::Line(draw::viridis(0.85), 3)),
             ("end-effector path".to_string(), Mark::Line(draw::PALETTE[3], 2)),
         ];
-        entries.extend(layout_legend(&p.layout).into_iter().take(2));
+        entries.extend(layout_legend(&p.layout).into_iter().take(3));
         let cols = leg.split_evenly((1, entries.len()));
         for (a, e) in cols.iter().zip(entries) {
             draw::legend(a, &[e])?;
@@ -150,8 +150,8 @@ fn cup(p: &PlotInput, chosen: &[usize], figs: &mut Pending, title: &str, sub: &s
                 (format!("member {i}: {how}"), Mark::Line(draw::color(k), 3))
             })
             .collect();
-        entries.push(("• ball at the end".into(), Mark::Dot(draw::NEUTRAL)));
-        entries.push(("+ ball at rest".into(), Mark::Outline(BLACK)));
+        entries.push(("ball at the end".into(), Mark::Dot(draw::NEUTRAL)));
+        entries.push(("ball at rest".into(), Mark::Cross(BLACK)));
         entries.extend(layout_legend(&p.layout));
         draw::legend(&side.margin(60, 0, 0, 0), &entries)
     })

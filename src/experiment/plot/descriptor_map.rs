@@ -116,7 +116,10 @@ pub fn draw_layout(c: &mut Chart, v: &View, layout: &Layout, with_catch: bool) -
 pub fn layout_legend(layout: &Layout) -> Vec<(String, Mark)> {
     match layout {
         Layout::Arm(l) => {
-            let mut e = vec![("arena, base (+)".to_string(), Mark::Outline(BLACK))];
+            let mut e = vec![
+                ("arena".to_string(), Mark::Outline(BLACK)),
+                ("base of the arm".to_string(), Mark::Cross(BLACK)),
+            ];
             if !l.walls.is_empty() {
                 e.push(("walls".into(), Mark::Square(draw::GEOMETRY)));
             }
@@ -163,7 +166,6 @@ pub fn draw(p: &PlotInput, figs: &mut Pending) -> Result<()> {
             let mut c = draw::chart(a, &v.caption, v.frame, &v.x_label, &v.y_label, false)?;
             let flat: Vec<(f64, f64)> = pts.iter().map(|q| (q[v.dims.0], q[v.dims.1])).collect();
             draw::coverage_grid(&mut c, &v.frame, v.bounds, p.cells, &flat)?;
-            draw_layout(&mut c, v, &p.layout, true)?;
             let init: Vec<_> = flat
                 .iter()
                 .zip(&ev.iteration)
@@ -178,6 +180,8 @@ pub fn draw(p: &PlotInput, figs: &mut Pending) -> Result<()> {
                 .map(|(q, t)| (*q, scale.color(*t as f64)))
                 .collect();
             draw::dots(&mut c, &v.frame, &rest, 3, true)?;
+            // The layout on top, so the points do not hide it.
+            draw_layout(&mut c, v, &p.layout, true)?;
         }
         let (bar, leg) = side.split_vertically(480);
         draw::colorbar(&bar, scale, unit, true)?;

@@ -230,6 +230,31 @@ pub fn chart<'a, 'b>(
     y_label: &str,
     mesh: bool,
 ) -> Result<Chart<'a, 'b>> {
+    chart_with(area, caption, f, x_label, y_label, mesh, false)
+}
+
+/// Tick labels with as many decimals as the axis' span needs.
+fn ticks(span: f64) -> impl Fn(&f64) -> String {
+    let dec = if span >= 20.0 {
+        0
+    } else if span >= 2.0 {
+        1
+    } else {
+        2
+    };
+    move |v: &f64| format!("{v:.dec$}")
+}
+
+/// [`chart`] with integer ticks on the x axis when `int_x` (iterations, generations).
+pub fn chart_with<'a, 'b>(
+    area: &'a Area<'b>,
+    caption: &str,
+    f: Frame,
+    x_label: &str,
+    y_label: &str,
+    mesh: bool,
+    int_x: bool,
+) -> Result<Chart<'a, 'b>> {
     let mut c = ChartBuilder::on(area)
         .caption(caption, font(18))
         .margin(12)
@@ -242,8 +267,10 @@ pub fn chart<'a, 'b>(
         .y_desc(y_label)
         .label_style(font(14))
         .axis_desc_style(font(16))
-        .x_labels(8)
+        .x_labels(if int_x { ((f.x[1] - f.x[0]).ceil() as usize + 1).clamp(2, 12) } else { 8 })
         .y_labels(8);
+    let (fx, fy) = (ticks(if int_x { 100.0 } else { f.x[1] - f.x[0] }), ticks(f.y[1] - f.y[0]));
+    m.x_label_formatter(&fx).y_label_formatter(&fy);
     if mesh {
         m.light_line_style(RGBColor(240, 240, 240)).bold_line_style(RGBColor(222, 222, 222));
     } else {
@@ -322,11 +349,13 @@ pub fn coverage_grid(c: &mut Chart, f: &Frame, bounds: [[f64; 2]; 2], cells: usi
 
 /// A vertical colour bar of `scale` labelled `label`, in `area`.
 pub fn colorbar(area: &Area, scale: Scale, label: &str, integer: bool) -> Result<()> {
+    // A bar 36 pixels wide at the strip's left, after its tick labels.
+    let w = area.dim_in_pixel().0 as i32;
     let mut c = ChartBuilder::on(area)
         .margin_top(30)
         .margin_bottom(30)
         .margin_left(10)
-        .margin_right(10)
+        .margin_right((w - 10 - 70 - 36).max(4))
         .y_label_area_size(70)
         .build_cartesian_2d(0.0..1.0, scale.lo..scale.hi)
         .map_err(pe)?;
@@ -367,6 +396,7 @@ pub enum Mark {
     Hollow(RGBColor),
     Square(RGBColor),
     Outline(RGBColor),
+    Cross(RGBColor),
 }
 
 /// A legend drawn as a column of entries in its own area, so it never covers data.
@@ -381,6 +411,7 @@ pub fn legend(area: &Area, entries: &[(String, Mark)]) -> Result<()> {
             Mark::Hollow(c) => area.draw(&Circle::new((24, y), 5, c.stroke_width(2))),
             Mark::Square(c) => area.draw(&Rectangle::new([(16, y - 8), (32, y + 8)], c.filled())),
             Mark::Outline(c) => area.draw(&Rectangle::new([(16, y - 8), (32, y + 8)], c.stroke_width(2))),
+            Mark::Cross(c) => area.draw(&Cross::new((24, y), 6, c.stroke_width(2))),
         }
         .map_err(pe)?;
         area.draw(&Text::new(text.as_str(), (46, y), font(15).pos(left)))

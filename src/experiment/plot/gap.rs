@@ -29,7 +29,7 @@ fn errors(area: &Area, p: &PlotInput) -> Result<()> {
     }));
     frame.y[0] = 0.0;
     let (plot, leg) = area.split_vertically(area.dim_in_pixel().1.saturating_sub(80));
-    let mut c = draw::chart(&plot, "descriptor error per iteration", frame, "iteration", "descriptor error (m)", true)?;
+    let mut c = draw::chart_with(&plot, "descriptor error per iteration", frame, "iteration", "descriptor error (m)", true, true)?;
     let mut entries = vec![];
     for (k, (name, s)) in series.iter().enumerate().filter(|(_, (_, s))| has(s)) {
         let col = draw::color(k);

@@ -19,7 +19,7 @@ fn losses(area: &Area, p: &PlotInput) -> Result<()> {
             .map(|m| (m.iteration as f64, m.train_holdout_loss))
             .collect();
         let f = Frame::of(pts.iter().copied());
-        let mut c = draw::chart(&plot, "final holdout loss of each training", f, "iteration whose search used the model", "holdout loss (Gaussian NLL)", true)?;
+        let mut c = draw::chart_with(&plot, "final holdout loss of each training", f, "iteration whose search used the model", "holdout loss (Gaussian NLL)", true, true)?;
         draw::path(&mut c, &f, &pts, draw::color(0).stroke_width(2))?;
         let d: Vec<_> = pts.iter().map(|&q| (q, draw::color(0))).collect();
         return draw::dots(&mut c, &f, &d, 5, true);
@@ -70,8 +70,11 @@ fn prediction(area: &Area, caption: &str, rows: &[(f64, Vec<(String, f64)>)]) ->
         .y_label_area_size(66)
         .build_cartesian_2d(f.x[0]..f.x[1], f.y[0]..f.y[1])
         .map_err(draw::pe)?;
+    let xt = ((f.x[1] - f.x[0]).ceil() as usize + 1).clamp(2, 12);
     c.configure_mesh()
         .x_desc("iteration")
+        .x_labels(xt)
+        .x_label_formatter(&|v: &f64| format!("{v:.0}"))
         .y_desc("median prediction error (obs. units, log)")
         .y_label_formatter(&draw::pow10)
         .label_style(draw::font(14))
