@@ -112,6 +112,57 @@ fn plot_ok(dir: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
     names
 }
 
+/// `transfers.npz` and `training.jsonl` agree with `metrics.jsonl`: one row per transferred
+/// individual, whose predicted-vs-real distances have the recorded median per iteration; one
+/// line per training, as many epochs as recorded.
+fn recordings_match_the_metrics(run: &Path) {
+    let metrics: Vec<serde_json::Value> = std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let f = mbns::data::npz::Npz::read(run.join("transfers.npz")).unwrap();
+    let (_, it) = f.ints("iteration").unwrap();
+    let (sp, pred) = f.floats("predicted_bd").unwrap();
+    let (_, real) = f.floats("bd").unwrap();
+    let (_, dis) = f.floats("disagreement").unwrap();
+    let d = sp[1];
+    assert_eq!(it.len(), metrics.iter().map(|m| m["transferred"].as_u64().unwrap() as usize).sum::<usize>());
+    for m in &metrics {
+        let k = m["iteration"].as_i64().unwrap();
+        let mut e: Vec<f64> = (0..it.len())
+            .filter(|&i| it[i] == k)
+            .map(|i| {
+                (0..d)
+                    .map(|j| (pred[i * d + j] - real[i * d + j]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .collect();
+        e.sort_by(f64::total_cmp);
+        let med = if e.len() % 2 == 1 {
+            e[e.len() / 2]
+        } else {
+            0.5 * (e[e.len() / 2 - 1] + e[e.len() / 2])
+        };
+        let want = m["bd_error_median"].as_f64().unwrap();
+        assert!((med - want).abs() < 1e-12, "iteration {k}: {med} vs {want}");
+        let mean: f64 = (0..it.len()).filter(|&i| it[i] == k).map(|i| dis[i]).sum::<f64>() / e.len() as f64;
+        assert!(mean > 0.0 && mean.is_finite());
+    }
+    let training: Vec<serde_json::Value> = std::fs::read_to_string(run.join("training.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let trained: Vec<&serde_json::Value> = metrics.iter().filter(|m| m["train_epochs"].as_u64().unwrap() > 0).collect();
+    assert_eq!(training.len(), trained.len());
+    for (t, m) in training.iter().zip(trained) {
+        assert_eq!(t["iteration"], m["iteration"]);
+        assert_eq!(t["holdout_loss"].as_array().unwrap().len() as u64, m["train_epochs"].as_u64().unwrap());
+    }
+}
+
 fn rejected(o: &Output, needle: &str) {
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
@@ -128,6 +179,7 @@ fn plots_of_runs_ns_folders_and_archives_and_bad_input() {
     let cfg = quick_config(t);
     let run = t.join("run");
     ok(&mbns(&["run", s(&cfg), "--out", s(&run), "-q"]));
+    recordings_match_the_metrics(&run);
     let names = plot_ok(&run, &t.join("p_run"), &[]);
     assert_eq!(
         names,

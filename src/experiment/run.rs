@@ -147,6 +147,98 @@ struct State {
     metrics: Vec<IterationMetrics>,
     /// Epochs/loss/time of the model trained for the next search.
     pending_train: (usize, f64, f64),
+    /// Each transferred individual: predicted and real descriptor, disagreement (`transfers.npz`).
+    transfers: TransferLog,
+    /// Holdout loss per epoch of each training, by the iteration whose search used the model
+    /// (`training.jsonl`).
+    training: Vec<TrainingLog>,
+}
+
+/// What the model predicted for each transferred individual and what the real system gave, in
+/// transfer order (`transfers.npz`: `iteration (T,)`, `predicted_bd (T, d)`, `bd (T, d)`,
+/// `disagreement (T,)`).
+#[derive(Debug, Clone, Default)]
+struct TransferLog {
+    iteration: Vec<i64>,
+    predicted_bd: Vec<f64>,
+    bd: Vec<f64>,
+    disagreement: Vec<f64>,
+}
+
+impl TransferLog {
+    fn arrays(&self, d: usize) -> Vec<(&'static str, Array)> {
+        let n = self.iteration.len();
+        vec![
+            ("iteration", Array::i64(&[n], self.iteration.clone())),
+            ("predicted_bd", Array::f64(&[n, d], self.predicted_bd.clone())),
+            ("bd", Array::f64(&[n, d], self.bd.clone())),
+            ("disagreement", Array::f64(&[n], self.disagreement.clone())),
+        ]
+    }
+
+    /// Reads `transfers.npz` of a checkpoint; a checkpoint written before it existed gives an
+    /// empty log.
+    fn read(path: &Path, d: usize) -> Result<Self> {
+        if !path.exists() {
+            return Ok(Self::default());
+        }
+        let f = Npz::read(path)?;
+        let (_, iteration) = f.ints("iteration")?;
+        let (sp, predicted_bd) = f.floats("predicted_bd")?;
+        let (sb, bd) = f.floats("bd")?;
+        let (_, disagreement) = f.floats("disagreement")?;
+        let n = iteration.len();
+        if sp != [n, d] || sb != [n, d] || disagreement.len() != n {
+            return Err(Error::bad_file(path, "arrays of different lengths"));
+        }
+        Ok(Self {
+            iteration,
+            predicted_bd,
+            bd,
+            disagreement,
+        })
+    }
+}
+
+/// One line of `training.jsonl`: the holdout loss after each epoch of one training.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct TrainingLog {
+    /// The iteration whose search used the model (0: the bootstrap model).
+    iteration: usize,
+    #[serde(with = "nullable_vec")]
+    holdout_loss: Vec<f64>,
+}
+
+/// Non-finite losses as `null`, like the metrics.
+mod nullable_vec {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        let o: Vec<Option<f64>> = v.iter().map(|x| x.is_finite().then_some(*x)).collect();
+        o.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        let o: Vec<Option<f64>> = Vec::deserialize(d)?;
+        Ok(o.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
+    }
+}
+
+fn jsonl<T: Serialize>(items: &[T]) -> String {
+    items
+        .iter()
+        .map(|m| serde_json::to_string(m).unwrap_or_default() + "\n")
+        .collect()
+}
+
+fn read_training(path: &Path) -> Result<Vec<TrainingLog>> {
+    if !path.exists() {
+        return Ok(vec![]);
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    text.lines()
+        .map(|l| serde_json::from_str(l).map_err(|e| Error::bad_file(path, e.to_string())))
+        .collect()
 }
 
 /// The files of a run folder.
@@ -270,18 +362,21 @@ fn train_model(
     k: usize,
     warm: Option<&EnsembleModel>,
     progress: &mut dyn RunProgress,
-) -> Result<(EnsembleModel, (usize, f64, f64))> {
+) -> Result<(EnsembleModel, (usize, f64, f64), Vec<f64>)> {
     let t0 = Instant::now();
+    let mut holdout = vec![];
     let max_epochs = cfg.train.max_epochs.unwrap_or(0) as u64;
     progress.phase(k, "train", max_epochs);
     let seed = derive_seed(derive_seed(cfg.cfg.seed, STREAM_TRAIN), k as u64);
     let model = train(data, env.name(), &cfg.train, seed, warm, &mut |e| {
+        holdout.push(e.holdout_loss);
         progress.tick(&format!("epoch {} holdout {:.4}", e.epoch, e.holdout_loss))
     })?;
     let s = &model.summary;
     Ok((
         model.clone(),
         (s.epochs, s.holdout_loss, t0.elapsed().as_secs_f64()),
+        holdout,
     ))
 }
 
@@ -398,7 +493,12 @@ pub fn run(
         } else {
             vec![]
         };
-        let disagreement = mean_disagreement(&st.model, &chosen);
+        let (disagreement, each) = mean_disagreement(&st.model, &chosen);
+        let tl = &mut st.transfers;
+        tl.iteration.extend(std::iter::repeat_n(k as i64, real.n));
+        tl.predicted_bd.extend_from_slice(&chosen.bd[..real.n * d]);
+        tl.bd.extend_from_slice(&real.bd);
+        tl.disagreement.extend_from_slice(&each);
 
         st.real_evaluations += real.n;
         let n_before = st.real.n;
@@ -453,9 +553,13 @@ pub fn run(
             && st.done % c.loop_.retrain_every == 0
         {
             let warm = if c.loop_.warm_start { Some(&st.model) } else { None };
-            let (model, info) = train_model(cfg, env, &st.data, st.done, warm, progress)?;
+            let (model, info, holdout_loss) = train_model(cfg, env, &st.data, st.done, warm, progress)?;
             st.model = model;
             st.pending_train = info;
+            st.training.push(TrainingLog {
+                iteration: st.done,
+                holdout_loss,
+            });
         }
         save_checkpoint(&paths, &st)?;
     }
@@ -468,7 +572,7 @@ fn bootstrap(cfg: &CheckedRunConfig, env: &dyn Env, progress: &mut dyn RunProgre
     let tr = init.gather(env, c.init.episodes, derive_seed(c.seed, STREAM_INIT))?;
     let mut data = Transitions::new(env.obs_dim(), env.act_dim());
     data.extend_from(&tr);
-    let (model, info) = train_model(cfg, env, &data, 0, None, progress)?;
+    let (model, info, holdout_loss) = train_model(cfg, env, &data, 0, None, progress)?;
     let p = crate::policy::Controller::new(env.obs_dim(), env.act_dim()).n_params();
     Ok(State {
         done: 0,
@@ -480,12 +584,18 @@ fn bootstrap(cfg: &CheckedRunConfig, env: &dyn Env, progress: &mut dyn RunProgre
         model_archive: None,
         metrics: vec![],
         pending_train: info,
+        transfers: TransferLog::default(),
+        training: vec![TrainingLog {
+            iteration: 0,
+            holdout_loss,
+        }],
     })
 }
 
-fn mean_disagreement(model: &EnsembleModel, tr: &Trajectories) -> f64 {
+/// Mean ensemble disagreement over every step of `tr`, and over each trajectory's steps.
+fn mean_disagreement(model: &EnsembleModel, tr: &Trajectories) -> (f64, Vec<f64>) {
     if tr.n == 0 || model.members() < 2 {
-        return 0.0;
+        return (0.0, vec![0.0; tr.n]);
     }
     let (o, a) = (tr.obs_dim, tr.act_dim);
     let mut obs = vec![];
@@ -500,12 +610,19 @@ fn mean_disagreement(model: &EnsembleModel, tr: &Trajectories) -> f64 {
     }
     let n = obs.len() / o;
     if n == 0 {
-        return 0.0;
+        return (0.0, vec![0.0; tr.n]);
     }
     let mut prop = Propagator::new(model, n, crate::model::Propagation::Mean);
     let mut d = vec![0.0; n];
     prop.disagreement(&obs, &act, &mut d);
-    d.iter().sum::<f64>() / n as f64
+    let mut each = Vec::with_capacity(tr.n);
+    let mut at = 0;
+    for &len in &tr.lengths {
+        let part = &d[at..at + len];
+        each.push(if len > 0 { part.iter().sum::<f64>() / len as f64 } else { 0.0 });
+        at += len;
+    }
+    (d.iter().sum::<f64>() / n as f64, each)
 }
 
 fn traj_arrays(tr: &Trajectories, iteration: &[u64]) -> Vec<(&'static str, Array)> {
@@ -572,6 +689,8 @@ fn save_checkpoint(paths: &RunPaths, st: &State) -> Result<()> {
         .map(|m| serde_json::to_string(m).unwrap_or_default() + "\n")
         .collect();
     std::fs::write(t.join("metrics.jsonl"), lines).map_err(|e| Error::io(t, e))?;
+    write_npz(t.join("transfers.npz"), &st.transfers.arrays(st.real.bd_dim))?;
+    std::fs::write(t.join("training.jsonl"), jsonl(&st.training)).map_err(|e| Error::io(t, e))?;
     let cs = CkptState {
         done: st.done,
         real_evaluations: st.real_evaluations,
@@ -626,6 +745,8 @@ fn load_checkpoint(dir: &Path, env: &dyn Env) -> Result<State> {
         model_archive,
         metrics,
         pending_train: (cs.pending_epochs, cs.pending_holdout_loss, cs.pending_seconds),
+        transfers: TransferLog::read(&dir.join("transfers.npz"), env.bd_dim())?,
+        training: read_training(&dir.join("training.jsonl"))?,
     })
 }
 
@@ -644,6 +765,11 @@ fn write_outputs(cfg: &CheckedRunConfig, env: &dyn Env, paths: &RunPaths, st: &S
         write_npz(d.join("model_archive.npz"), &traj_arrays(ma, &vec![0; ma.n]))?;
     }
     write_npz(d.join("data.npz"), &transition_arrays(&st.data))?;
+    write_npz(d.join("transfers.npz"), &st.transfers.arrays(env.bd_dim()))?;
+    let training = jsonl(&st.training);
+    crate::data::npz::write_atomic(&d.join("training.jsonl"), |w| {
+        std::io::Write::write_all(w, training.as_bytes())
+    })?;
     st.model.save(d.join("model.mbns"))?;
     let last = st.metrics.last();
     let mut cov = CoverageGrid::new(env.bd_bounds(), cfg.ns.cells().max(1));

@@ -40,14 +40,16 @@ pub fn draw(main: &PlotInput, others: &[PlotInput], figs: &mut Pending) -> Resul
     }
     let x_label = if any_pred && all.len() == 1 {
         "evaluations on the model"
+    } else if any_pred {
+        "evaluations (real episodes incl. the initial data; on the model for 'predicted')"
     } else {
         "evaluations (real episodes, the initial data included)"
     };
     let mut frame = Frame::of(curves.iter().flatten().copied().chain([(0.0, 0.0)]));
     frame.y[0] = 0.0;
     frame.y[1] = frame.y[1].max(1.0);
-    figs.figure("coverage.png", (1200, 640), &title, &notes.join("; "), |area| {
-        let (plot, side) = area.split_horizontally(820);
+    figs.figure("coverage.png", (1320, 660), &title, &notes.join("; "), |area| {
+        let (plot, side) = area.split_horizontally(860);
         let mut c = draw::chart(&plot, "", frame, x_label, "cells covered (%)", true)?;
         let mut entries = vec![];
         for (k, (p, curve)) in all.iter().zip(&curves).enumerate() {
