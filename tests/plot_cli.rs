@@ -39,8 +39,14 @@ fn quick_config(dir: &Path) -> PathBuf {
         .replace("lambda = 100", "lambda = 40")
         .replace("n_transfer = 30", "n_transfer = 10")
         .replace("real_budget = 100", "real_budget = 40")
-        .replace("\"../archives/redundant_arm/archive.npz\"", &format!("{:?}", s(&test)));
-    assert!(text.contains("generations = 4") && text.contains(s(&test)), "{text}");
+        .replace(
+            "\"../archives/redundant_arm/archive.npz\"",
+            &format!("{:?}", s(&test)),
+        );
+    assert!(
+        text.contains("generations = 4") && text.contains(s(&test)),
+        "{text}"
+    );
     let p = dir.join("quick.toml");
     std::fs::write(&p, text).unwrap();
     p
@@ -86,8 +92,17 @@ fn check_png(path: &Path) -> (u32, u32) {
         }
     }
     let n = (w * h) as usize;
-    assert!(colours.len() >= 8, "{}: {} colours", path.display(), colours.len());
-    assert!(inked * 100 >= n, "{}: {inked} of {n} pixels drawn", path.display());
+    assert!(
+        colours.len() >= 8,
+        "{}: {} colours",
+        path.display(),
+        colours.len()
+    );
+    assert!(
+        inked * 100 >= n,
+        "{}: {inked} of {n} pixels drawn",
+        path.display()
+    );
     (w, h)
 }
 
@@ -127,7 +142,13 @@ fn recordings_match_the_metrics(run: &Path) {
     let (_, real) = f.floats("bd").unwrap();
     let (_, dis) = f.floats("disagreement").unwrap();
     let d = sp[1];
-    assert_eq!(it.len(), metrics.iter().map(|m| m["transferred"].as_u64().unwrap() as usize).sum::<usize>());
+    assert_eq!(
+        it.len(),
+        metrics
+            .iter()
+            .map(|m| m["transferred"].as_u64().unwrap() as usize)
+            .sum::<usize>()
+    );
     for m in &metrics {
         let k = m["iteration"].as_i64().unwrap();
         let mut e: Vec<f64> = (0..it.len())
@@ -155,11 +176,17 @@ fn recordings_match_the_metrics(run: &Path) {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    let trained: Vec<&serde_json::Value> = metrics.iter().filter(|m| m["train_epochs"].as_u64().unwrap() > 0).collect();
+    let trained: Vec<&serde_json::Value> = metrics
+        .iter()
+        .filter(|m| m["train_epochs"].as_u64().unwrap() > 0)
+        .collect();
     assert_eq!(training.len(), trained.len());
     for (t, m) in training.iter().zip(trained) {
         assert_eq!(t["iteration"], m["iteration"]);
-        assert_eq!(t["holdout_loss"].as_array().unwrap().len() as u64, m["train_epochs"].as_u64().unwrap());
+        assert_eq!(
+            t["holdout_loss"].as_array().unwrap().len() as u64,
+            m["train_epochs"].as_u64().unwrap()
+        );
     }
 }
 
@@ -209,7 +236,11 @@ fn plots_of_runs_ns_folders_and_archives_and_bad_input() {
 
     // The example archives.
     for a in ["redundant_arm", "redundant_arm_no_walls", "ball_in_cup"] {
-        plot_ok(&root().join("archives").join(a), &t.join(format!("p_archive_{a}")), &[]);
+        plot_ok(
+            &root().join("archives").join(a),
+            &t.join(format!("p_archive_{a}")),
+            &[],
+        );
     }
 
     // Compared with NS on the real arm and on the model.
@@ -222,18 +253,31 @@ fn plots_of_runs_ns_folders_and_archives_and_bad_input() {
     std::fs::write(empty.join("notes.txt"), "hello").unwrap();
     let out = t.join("never");
     rejected(&mbns(&["plot", s(&empty), "--out", s(&out)]), "not a run folder");
-    rejected(&mbns(&["plot", s(&t.join("missing")), "--out", s(&out)]), "no such folder");
+    rejected(
+        &mbns(&["plot", s(&t.join("missing")), "--out", s(&out)]),
+        "no such folder",
+    );
     rejected(
         &mbns(&["plot", s(&run), "--out", s(&out), "--compare", s(&t.join("nope"))]),
         "nope",
     );
     rejected(
-        &mbns(&["plot", s(&run), "--out", s(&out), "--compare", s(&t.join("ns_ball_in_cup"))]),
+        &mbns(&[
+            "plot",
+            s(&run),
+            "--out",
+            s(&out),
+            "--compare",
+            s(&t.join("ns_ball_in_cup")),
+        ]),
         "ball_in_cup",
     );
     assert!(!out.exists());
     // Without --out: no plots folder appears in the compared-against run either.
     let fresh = t.join("ns_ball_in_cup");
-    rejected(&mbns(&["plot", s(&fresh), "--compare", s(&ns_arm)]), "redundant_arm");
+    rejected(
+        &mbns(&["plot", s(&fresh), "--compare", s(&ns_arm)]),
+        "redundant_arm",
+    );
     assert!(!fresh.join("plots").exists());
 }

@@ -152,6 +152,11 @@ mod tests {
         assert!((ee[0] - obs[20]).abs() < 1e-12 && (ee[1] - obs[21]).abs() < 1e-12);
         let nw = crate::env::make("redundant_arm_no_walls").unwrap();
         assert!(matches!(nw.layout(), Some(Layout::Arm(l)) if l.walls.is_empty()));
-        assert!(crate::env::make("ball_in_cup").unwrap().body_points(&[0.0; 6]).is_empty());
+        assert!(
+            crate::env::make("ball_in_cup")
+                .unwrap()
+                .body_points(&[0.0; 6])
+                .is_empty()
+        );
     }
 }

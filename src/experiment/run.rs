@@ -619,7 +619,11 @@ fn mean_disagreement(model: &EnsembleModel, tr: &Trajectories) -> (f64, Vec<f64>
     let mut at = 0;
     for &len in &tr.lengths {
         let part = &d[at..at + len];
-        each.push(if len > 0 { part.iter().sum::<f64>() / len as f64 } else { 0.0 });
+        each.push(if len > 0 {
+            part.iter().sum::<f64>() / len as f64
+        } else {
+            0.0
+        });
         at += len;
     }
     (d.iter().sum::<f64>() / n as f64, each)

@@ -71,7 +71,10 @@ fn arm(p: &PlotInput, chosen: &[usize], figs: &mut Pending, title: &str, sub: &s
             let s = m.states_of(i);
             let len = s.len() / o - 1;
             let bd = &m.bd[i * d..(i + 1) * d];
-            let caption = format!("member {i}: end effector ({:.2}, {:.2}) after {len} steps", bd[0], bd[1]);
+            let caption = format!(
+                "member {i}: end effector ({:.2}, {:.2}) after {len} steps",
+                bd[0], bd[1]
+            );
             let mut c = draw::chart(a, &caption, v.frame, &v.x_label, &v.y_label, false)?;
             draw_layout(&mut c, v, &p.layout, false)?;
             let ee: Vec<(f64, f64)> = (0..=len)
@@ -84,8 +87,12 @@ fn arm(p: &PlotInput, chosen: &[usize], figs: &mut Pending, title: &str, sub: &s
             for (k, &t) in ts.iter().enumerate() {
                 let shade = 0.85 * k as f64 / (ts.len().max(2) - 1) as f64;
                 let col = draw::viridis(shade);
-                let pts: Vec<(f64, f64)> =
-                    p.env.body_points(&s[t * o..(t + 1) * o]).iter().map(|q| (q[0], q[1])).collect();
+                let pts: Vec<(f64, f64)> = p
+                    .env
+                    .body_points(&s[t * o..(t + 1) * o])
+                    .iter()
+                    .map(|q| (q[0], q[1]))
+                    .collect();
                 draw::path(&mut c, &v.frame, &pts, col.stroke_width(2))?;
                 let j: Vec<_> = pts.iter().map(|&q| (q, col)).collect();
                 draw::dots(&mut c, &v.frame, &j, 2, true)?;
@@ -94,7 +101,10 @@ fn arm(p: &PlotInput, chosen: &[usize], figs: &mut Pending, title: &str, sub: &s
         }
         let mut entries = vec![
             ("arm at t = 0".to_string(), Mark::Line(draw::viridis(0.0), 3)),
-            ("… at ¼, ½, ¾ of the episode …".to_string(), Mark::Line(draw::viridis(0.42), 3)),
+            (
+                "… at ¼, ½, ¾ of the episode …".to_string(),
+                Mark::Line(draw::viridis(0.42), 3),
+            ),
             ("at the last step".to_string(), Mark::Line(draw::viridis(0.85), 3)),
             ("end-effector path".to_string(), Mark::Line(draw::PALETTE[3], 2)),
         ];
@@ -118,14 +128,19 @@ fn cup(p: &PlotInput, chosen: &[usize], figs: &mut Pending, title: &str, sub: &s
         .iter()
         .map(|&i| {
             let s = m.states_of(i);
-            (0..s.len() / o).map(|t| coords(&p.layout, &s[t * o..t * o + 3])).collect()
+            (0..s.len() / o)
+                .map(|t| coords(&p.layout, &s[t * o..t * o + 3]))
+                .collect()
         })
         .collect();
     figs.figure("behaviour.png", (1900, 720), title, sub, |area| {
         let (panels, side) = super::descriptor_map::panels(area, vs.len(), 360);
         for (v, a) in vs.iter().zip(&panels) {
             // Zoomed on where the ball goes: the string keeps it near the cup.
-            let f = Frame { x: [-0.4, 0.4], y: v.frame.y };
+            let f = Frame {
+                x: [-0.4, 0.4],
+                y: v.frame.y,
+            };
             let mut c = draw::chart(a, &v.caption, f, &v.x_label, &v.y_label, true)?;
             draw_layout(&mut c, v, &p.layout, true)?;
             for (k, path) in paths.iter().enumerate() {
@@ -146,7 +161,11 @@ fn cup(p: &PlotInput, chosen: &[usize], figs: &mut Pending, title: &str, sub: &s
             .map(|(k, &i)| {
                 let len = m.lengths[i];
                 let caught = len < p.env.horizon();
-                let how = if caught { format!("caught at step {len}") } else { format!("{len} steps, not caught") };
+                let how = if caught {
+                    format!("caught at step {len}")
+                } else {
+                    format!("{len} steps, not caught")
+                };
                 (format!("member {i}: {how}"), Mark::Line(draw::color(k), 3))
             })
             .collect();
@@ -166,8 +185,16 @@ pub fn draw(p: &PlotInput, figs: &mut Pending) -> Result<()> {
     } else {
         "real trajectories"
     };
-    let title = format!("What the policies do: {} archive members of {} ({})", chosen.len(), p.label, p.env_name);
-    let sub = format!("{what}; members chosen far apart in descriptor space, out of {}", m.n);
+    let title = format!(
+        "What the policies do: {} archive members of {} ({})",
+        chosen.len(),
+        p.label,
+        p.env_name
+    );
+    let sub = format!(
+        "{what}; members chosen far apart in descriptor space, out of {}",
+        m.n
+    );
     if chosen.is_empty() {
         return figs.figure("behaviour.png", (1000, 600), &title, &sub, |area| {
             draw::message(area, "", &["the archive is empty"])

@@ -18,7 +18,12 @@ pub fn draw(main: &PlotInput, others: &[PlotInput], figs: &mut Pending) -> Resul
     let all: Vec<&PlotInput> = std::iter::once(main).chain(others).collect();
     let curves: Vec<Vec<(f64, f64)>> = all
         .iter()
-        .map(|p| p.coverage_curve(cells).into_iter().map(|(x, y)| (x, 100.0 * y)).collect())
+        .map(|p| {
+            p.coverage_curve(cells)
+                .into_iter()
+                .map(|(x, y)| (x, 100.0 * y))
+                .collect()
+        })
         .collect();
     let any_pred = all.iter().any(|p| p.predicted());
     let title = format!(

@@ -80,11 +80,19 @@ pub fn draw_layout(c: &mut Chart, v: &View, layout: &Layout, with_catch: bool) -
     match layout {
         Layout::Arm(l) => {
             let [ax, ay] = l.arena;
-            let border = [(ax[0], ay[0]), (ax[1], ay[0]), (ax[1], ay[1]), (ax[0], ay[1]), (ax[0], ay[0])];
+            let border = [
+                (ax[0], ay[0]),
+                (ax[1], ay[0]),
+                (ax[1], ay[1]),
+                (ax[0], ay[1]),
+                (ax[0], ay[0]),
+            ];
             draw::path(c, &f, &border, BLACK.stroke_width(2))?;
-            c.draw_series(l.walls.iter().map(|w| {
-                Rectangle::new([(w[0], w[1]), (w[2], w[3])], draw::GEOMETRY.filled())
-            }))
+            c.draw_series(
+                l.walls
+                    .iter()
+                    .map(|w| Rectangle::new([(w[0], w[1]), (w[2], w[3])], draw::GEOMETRY.filled())),
+            )
             .map_err(draw::pe)?;
             // The reach circle (outside the unit arena for the study's arm, so clipped away).
             let circle: Vec<(f64, f64)> = (0..=240)
@@ -94,13 +102,22 @@ pub fn draw_layout(c: &mut Chart, v: &View, layout: &Layout, with_catch: bool) -
                 })
                 .collect();
             draw::path(c, &f, &circle, draw::GEOMETRY.stroke_width(1))?;
-            c.draw_series(std::iter::once(Cross::new((l.base[0], l.base[1]), 6, BLACK.stroke_width(2))))
-                .map_err(draw::pe)?;
+            c.draw_series(std::iter::once(Cross::new(
+                (l.base[0], l.base[1]),
+                6,
+                BLACK.stroke_width(2),
+            )))
+            .map_err(draw::pe)?;
         }
         Layout::BallInCup(l) => {
             let (i, j) = v.dims;
             for s in &l.segments {
-                draw::path(c, &f, &[(s[0][i], s[0][j]), (s[1][i], s[1][j])], draw::GEOMETRY.stroke_width(3))?;
+                draw::path(
+                    c,
+                    &f,
+                    &[(s[0][i], s[0][j]), (s[1][i], s[1][j])],
+                    draw::GEOMETRY.stroke_width(3),
+                )?;
             }
             if with_catch {
                 let h = l.catch_half_size;
@@ -151,13 +168,22 @@ pub fn draw(p: &PlotInput, figs: &mut Pending) -> Result<()> {
     let d = p.bd_dim();
     let ev = &p.evaluations;
     let n = ev.iteration.len();
-    let pts: Vec<Vec<f64>> = (0..n).map(|i| coords(&p.layout, &ev.bd[i * d..(i + 1) * d])).collect();
+    let pts: Vec<Vec<f64>> = (0..n)
+        .map(|i| coords(&p.layout, &ev.bd[i * d..(i + 1) * d]))
+        .collect();
     let tagged: Vec<i64> = ev.iteration.iter().copied().filter(|&t| t >= 0).collect();
     let scale = Scale::of(tagged.iter().map(|&t| t as f64));
-    let unit = if p.source == super::Source::Run { "iteration" } else { "generation" };
+    let unit = if p.source == super::Source::Run {
+        "iteration"
+    } else {
+        "generation"
+    };
     let vs = views(p);
     let title = format!("Descriptors of {} ({}): {n} {}", p.label, p.env_name, p.what());
-    let mut sub = vec![format!("coloured by {unit}; shaded: cells of the {}-per-dimension coverage grid that hold one", p.cells)];
+    let mut sub = vec![format!(
+        "coloured by {unit}; shaded: cells of the {}-per-dimension coverage grid that hold one",
+        p.cells
+    )];
     sub.extend(p.evaluations_note.clone());
     let size = if vs.len() == 1 { (1180, 900) } else { (1900, 720) };
     figs.figure("descriptor_map.png", size, &title, &sub.join("; "), |area| {
@@ -187,7 +213,10 @@ pub fn draw(p: &PlotInput, figs: &mut Pending) -> Result<()> {
         draw::colorbar(&bar, scale, unit, true)?;
         let mut entries = vec![];
         if ev.iteration.iter().any(|&t| t < 0) {
-            entries.push(("initial data (bootstrap)".to_string(), Mark::Hollow(draw::NEUTRAL)));
+            entries.push((
+                "initial data (bootstrap)".to_string(),
+                Mark::Hollow(draw::NEUTRAL),
+            ));
         }
         entries.push(("covered grid cell".to_string(), Mark::Square(draw::CELL_FILLED)));
         entries.extend(layout_legend(&p.layout));

@@ -130,7 +130,8 @@ impl Pending {
         let (head, rest) = root.split_vertically(head_h);
         let cx = size.0 as i32 / 2;
         let top = Pos::new(HPos::Center, VPos::Top);
-        head.draw(&Text::new(title, (cx, 10), font(24).pos(top))).map_err(pe)?;
+        head.draw(&Text::new(title, (cx, 10), font(24).pos(top)))
+            .map_err(pe)?;
         if !subtitle.is_empty() {
             let st = font(16).color(&RGBColor(80, 80, 80)).pos(top);
             head.draw(&Text::new(subtitle, (cx, 42), st)).map_err(pe)?;
@@ -168,7 +169,10 @@ pub struct Frame {
 impl Frame {
     /// The range of the points, padded by 4 % (a unit range around a single value).
     pub fn of(pts: impl Iterator<Item = (f64, f64)>) -> Self {
-        let (mut x, mut y) = ([f64::INFINITY, f64::NEG_INFINITY], [f64::INFINITY, f64::NEG_INFINITY]);
+        let (mut x, mut y) = (
+            [f64::INFINITY, f64::NEG_INFINITY],
+            [f64::INFINITY, f64::NEG_INFINITY],
+        );
         for (a, b) in pts.filter(|p| p.0.is_finite() && p.1.is_finite()) {
             x = [x[0].min(a), x[1].max(a)];
             y = [y[0].min(b), y[1].max(b)];
@@ -267,12 +271,20 @@ pub fn chart_with<'a, 'b>(
         .y_desc(y_label)
         .label_style(font(14))
         .axis_desc_style(font(16))
-        .x_labels(if int_x { ((f.x[1] - f.x[0]).ceil() as usize + 1).clamp(2, 12) } else { 8 })
+        .x_labels(if int_x {
+            ((f.x[1] - f.x[0]).ceil() as usize + 1).clamp(2, 12)
+        } else {
+            8
+        })
         .y_labels(8);
-    let (fx, fy) = (ticks(if int_x { 100.0 } else { f.x[1] - f.x[0] }), ticks(f.y[1] - f.y[0]));
+    let (fx, fy) = (
+        ticks(if int_x { 100.0 } else { f.x[1] - f.x[0] }),
+        ticks(f.y[1] - f.y[0]),
+    );
     m.x_label_formatter(&fx).y_label_formatter(&fy);
     if mesh {
-        m.light_line_style(RGBColor(240, 240, 240)).bold_line_style(RGBColor(222, 222, 222));
+        m.light_line_style(RGBColor(240, 240, 240))
+            .bold_line_style(RGBColor(222, 222, 222));
     } else {
         m.disable_mesh();
     }
@@ -289,7 +301,13 @@ pub fn path(c: &mut Chart, f: &Frame, pts: &[(f64, f64)], style: ShapeStyle) -> 
 }
 
 /// Filled or hollow dots at the points inside the frame.
-pub fn dots(c: &mut Chart, f: &Frame, pts: &[((f64, f64), RGBColor)], radius: u32, filled: bool) -> Result<()> {
+pub fn dots(
+    c: &mut Chart,
+    f: &Frame,
+    pts: &[((f64, f64), RGBColor)],
+    radius: u32,
+    filled: bool,
+) -> Result<()> {
     let inside: Vec<_> = pts.iter().filter(|(p, _)| f.inside(*p)).collect();
     c.draw_series(inside.into_iter().map(|&(p, col)| {
         let style = if filled { col.filled() } else { col.stroke_width(1) };
@@ -320,9 +338,18 @@ pub fn arrow(c: &mut Chart, f: &Frame, a: (f64, f64), b: (f64, f64), head: f64, 
 
 /// The coverage grid of `cells` per dimension over the frame: filled cells (by the points) in a
 /// faint colour, then the cell lines.
-pub fn coverage_grid(c: &mut Chart, f: &Frame, bounds: [[f64; 2]; 2], cells: usize, pts: &[(f64, f64)]) -> Result<()> {
+pub fn coverage_grid(
+    c: &mut Chart,
+    f: &Frame,
+    bounds: [[f64; 2]; 2],
+    cells: usize,
+    pts: &[(f64, f64)],
+) -> Result<()> {
     let cells = cells.max(1);
-    let w = [(bounds[0][1] - bounds[0][0]) / cells as f64, (bounds[1][1] - bounds[1][0]) / cells as f64];
+    let w = [
+        (bounds[0][1] - bounds[0][0]) / cells as f64,
+        (bounds[1][1] - bounds[1][0]) / cells as f64,
+    ];
     let idx = |v: f64, k: usize| ((v - bounds[k][0]) / w[k]).floor();
     let mut filled = vec![false; cells * cells];
     for &(x, y) in pts {
@@ -341,8 +368,18 @@ pub fn coverage_grid(c: &mut Chart, f: &Frame, bounds: [[f64; 2]; 2], cells: usi
     for k in 0..=cells {
         let x = bounds[0][0] + k as f64 * w[0];
         let y = bounds[1][0] + k as f64 * w[1];
-        path(c, f, &[(x, bounds[1][0]), (x, bounds[1][1])], GRID_LINE.stroke_width(1))?;
-        path(c, f, &[(bounds[0][0], y), (bounds[0][1], y)], GRID_LINE.stroke_width(1))?;
+        path(
+            c,
+            f,
+            &[(x, bounds[1][0]), (x, bounds[1][1])],
+            GRID_LINE.stroke_width(1),
+        )?;
+        path(
+            c,
+            f,
+            &[(bounds[0][0], y), (bounds[0][1], y)],
+            GRID_LINE.stroke_width(1),
+        )?;
     }
     Ok(())
 }
@@ -372,7 +409,11 @@ pub fn colorbar(area: &Area, scale: Scale, label: &str, integer: bool) -> Result
         .disable_mesh()
         .disable_x_axis()
         .y_desc(label)
-        .y_labels(if integer { ((scale.hi - scale.lo) as usize + 1).min(8) } else { 6 })
+        .y_labels(if integer {
+            ((scale.hi - scale.lo) as usize + 1).min(8)
+        } else {
+            6
+        })
         .y_label_formatter(&fmt)
         .label_style(font(14))
         .axis_desc_style(font(16))
@@ -424,11 +465,16 @@ pub fn legend(area: &Area, entries: &[(String, Mark)]) -> Result<()> {
 pub fn message(area: &Area, caption: &str, lines: &[&str]) -> Result<()> {
     let (w, h) = area.dim_in_pixel();
     let centre = Pos::new(HPos::Center, VPos::Center);
-    area.draw(&Text::new(caption, (w as i32 / 2, 20), font(18).pos(centre))).map_err(pe)?;
+    area.draw(&Text::new(caption, (w as i32 / 2, 20), font(18).pos(centre)))
+        .map_err(pe)?;
     for (k, l) in lines.iter().enumerate() {
         let y = h as i32 / 2 - 12 * lines.len() as i32 + 24 * k as i32;
-        area.draw(&Text::new(*l, (w as i32 / 2, y), font(15).color(&RGBColor(80, 80, 80)).pos(centre)))
-            .map_err(pe)?;
+        area.draw(&Text::new(
+            *l,
+            (w as i32 / 2, y),
+            font(15).color(&RGBColor(80, 80, 80)).pos(centre),
+        ))
+        .map_err(pe)?;
     }
     Ok(())
 }

@@ -25,11 +25,20 @@ fn errors(area: &Area, p: &PlotInput) -> Result<()> {
     ];
     let has = |s: &Vec<(f64, [f64; 3])>| s.iter().any(|q| q.1[1].is_finite());
     let mut frame = Frame::of(series.iter().flat_map(|(_, s)| {
-        s.iter().flat_map(|&(x, q)| [(x, q[0]), (x, q[2]), (x - 0.3, 0.0), (x + 0.3, q[1])])
+        s.iter()
+            .flat_map(|&(x, q)| [(x, q[0]), (x, q[2]), (x - 0.3, 0.0), (x + 0.3, q[1])])
     }));
     frame.y[0] = 0.0;
     let (plot, leg) = area.split_vertically(area.dim_in_pixel().1.saturating_sub(80));
-    let mut c = draw::chart_with(&plot, "descriptor error per iteration", frame, "iteration", "descriptor error (m)", true, true)?;
+    let mut c = draw::chart_with(
+        &plot,
+        "descriptor error per iteration",
+        frame,
+        "iteration",
+        "descriptor error (m)",
+        true,
+        true,
+    )?;
     let mut entries = vec![];
     for (k, (name, s)) in series.iter().enumerate().filter(|(_, (_, s))| has(s)) {
         let col = draw::color(k);
@@ -37,7 +46,12 @@ fn errors(area: &Area, p: &PlotInput) -> Result<()> {
         let med: Vec<(f64, f64)> = s.iter().map(|&(x, q)| (x + dx, q[1])).collect();
         draw::path(&mut c, &frame, &med, col.stroke_width(3))?;
         for &(x, q) in s {
-            draw::path(&mut c, &frame, &[(x + dx, q[0]), (x + dx, q[2])], col.stroke_width(2))?;
+            draw::path(
+                &mut c,
+                &frame,
+                &[(x + dx, q[0]), (x + dx, q[2])],
+                col.stroke_width(2),
+            )?;
         }
         let pts: Vec<_> = med.iter().map(|&q| (q, col)).collect();
         draw::dots(&mut c, &frame, &pts, 5, true)?;
@@ -48,10 +62,15 @@ fn errors(area: &Area, p: &PlotInput) -> Result<()> {
 
 /// Draws `imagination_gap.png`.
 pub fn draw(p: &PlotInput, figs: &mut Pending) -> Result<()> {
-    let title = format!("Imagination gap of {} ({}): model-predicted vs real descriptors", p.label, p.env_name);
+    let title = format!(
+        "Imagination gap of {} ({}): model-predicted vs real descriptors",
+        p.label, p.env_name
+    );
     let Some(t) = &p.transfers else {
         let sub = "this run does not record each transferred individual's prediction (transfers.npz): errors per iteration only";
-        return figs.figure("imagination_gap.png", (1000, 640), &title, sub, |area| errors(area, p));
+        return figs.figure("imagination_gap.png", (1000, 640), &title, sub, |area| {
+            errors(area, p)
+        });
     };
     let d = p.bd_dim();
     let scale = Scale::of(t.disagreement.iter().copied());
@@ -99,8 +118,14 @@ pub fn draw(p: &PlotInput, figs: &mut Pending) -> Result<()> {
         draw::colorbar(&bar, scale, "mean ensemble disagreement", false)?;
         errors(&err_area, p)?;
         let mut entries = vec![
-            ("predicted descriptor (o)".to_string(), Mark::Hollow(draw::NEUTRAL)),
-            ("arrow head: real descriptor".to_string(), Mark::Line(draw::NEUTRAL, 2)),
+            (
+                "predicted descriptor (o)".to_string(),
+                Mark::Hollow(draw::NEUTRAL),
+            ),
+            (
+                "arrow head: real descriptor".to_string(),
+                Mark::Line(draw::NEUTRAL, 2),
+            ),
         ];
         entries.extend(layout_legend(&p.layout));
         draw::legend(&leg.margin(40, 0, 0, 0), &entries)

@@ -9,7 +9,7 @@ use super::draw::{self, Area, Frame, Mark, Pending, Scale};
 use crate::Result;
 
 fn losses(area: &Area, p: &PlotInput) -> Result<()> {
-    let (plot, side) = area.split_horizontally(area.dim_in_pixel().0.saturating_sub(120));
+    let (plot, side) = area.split_horizontally(area.dim_in_pixel().0.saturating_sub(150));
     if p.training.is_empty() {
         // Older runs: only the final holdout loss of each training.
         let pts: Vec<(f64, f64)> = p
@@ -19,7 +19,15 @@ fn losses(area: &Area, p: &PlotInput) -> Result<()> {
             .map(|m| (m.iteration as f64, m.train_holdout_loss))
             .collect();
         let f = Frame::of(pts.iter().copied());
-        let mut c = draw::chart_with(&plot, "final holdout loss of each training", f, "iteration whose search used the model", "holdout loss (Gaussian NLL)", true, true)?;
+        let mut c = draw::chart_with(
+            &plot,
+            "final holdout loss of each training",
+            f,
+            "iteration whose search used the model",
+            "holdout loss (Gaussian NLL)",
+            true,
+            true,
+        )?;
         draw::path(&mut c, &f, &pts, draw::color(0).stroke_width(2))?;
         let d: Vec<_> = pts.iter().map(|&q| (q, draw::color(0))).collect();
         return draw::dots(&mut c, &f, &d, 5, true);
@@ -28,10 +36,23 @@ fn losses(area: &Area, p: &PlotInput) -> Result<()> {
     let curves: Vec<Vec<(f64, f64)>> = p
         .training
         .iter()
-        .map(|t| t.holdout_loss.iter().enumerate().map(|(e, &l)| ((e + 1) as f64, l)).collect())
+        .map(|t| {
+            t.holdout_loss
+                .iter()
+                .enumerate()
+                .map(|(e, &l)| ((e + 1) as f64, l))
+                .collect()
+        })
         .collect();
     let f = Frame::of(curves.iter().flatten().copied());
-    let mut c = draw::chart(&plot, "holdout loss per epoch, each training", f, "epoch", "holdout loss (Gaussian NLL)", true)?;
+    let mut c = draw::chart(
+        &plot,
+        "holdout loss per epoch, each training",
+        f,
+        "epoch",
+        "holdout loss (Gaussian NLL)",
+        true,
+    )?;
     for (t, curve) in p.training.iter().zip(&curves) {
         draw::path(&mut c, &f, curve, scale.color(t.iteration as f64).stroke_width(2))?;
     }
@@ -48,7 +69,11 @@ fn prediction(area: &Area, caption: &str, rows: &[(f64, Vec<(String, f64)>)]) ->
         }
     }
     if names.is_empty() {
-        return draw::message(area, caption, &["not measured in this run", "(a fixed test set needs eval.test)"]);
+        return draw::message(
+            area,
+            caption,
+            &["not measured in this run", "(a fixed test set needs eval.test)"],
+        );
     }
     let series: Vec<Vec<(f64, f64)>> = names
         .iter()
@@ -89,7 +114,11 @@ fn prediction(area: &Area, caption: &str, rows: &[(f64, Vec<(String, f64)>)]) ->
         draw::path(&mut c, &f, s, col.stroke_width(3))?;
         let d: Vec<_> = s.iter().map(|&q| (q, col)).collect();
         draw::dots(&mut c, &f, &d, 5, true)?;
-        let name = if n.parse::<usize>().is_ok() { format!("{n}-step") } else { n.clone() };
+        let name = if n.parse::<usize>().is_ok() {
+            format!("{n}-step")
+        } else {
+            n.clone()
+        };
         entries.push((name, Mark::Line(col, 3)));
     }
     // Entries side by side under the chart.
@@ -108,10 +137,16 @@ pub fn draw(p: &PlotInput, figs: &mut Pending) -> Result<()> {
     } else {
         ""
     };
-    let tr: Vec<(f64, Vec<(String, f64)>)> =
-        p.iterations.iter().map(|m| (m.iteration as f64, m.prediction_errors.clone())).collect();
-    let te: Vec<(f64, Vec<(String, f64)>)> =
-        p.iterations.iter().map(|m| (m.iteration as f64, m.test_prediction_errors.clone())).collect();
+    let tr: Vec<(f64, Vec<(String, f64)>)> = p
+        .iterations
+        .iter()
+        .map(|m| (m.iteration as f64, m.prediction_errors.clone()))
+        .collect();
+    let te: Vec<(f64, Vec<(String, f64)>)> = p
+        .iterations
+        .iter()
+        .map(|m| (m.iteration as f64, m.test_prediction_errors.clone()))
+        .collect();
     figs.figure("learning.png", (1860, 640), &title, sub, |area| {
         let a = area.split_evenly((1, 3));
         losses(&a[0], p)?;

@@ -244,8 +244,8 @@ fn read_metrics(path: &Path) -> Result<Vec<IterationRecord>> {
         .filter(|l| !l.trim().is_empty())
         .enumerate()
         .map(|(i, l)| {
-            let v: serde_json::Value = serde_json::from_str(l)
-                .map_err(|e| Error::bad_file(path, format!("line {}: {e}", i + 1)))?;
+            let v: serde_json::Value =
+                serde_json::from_str(l).map_err(|e| Error::bad_file(path, format!("line {}: {e}", i + 1)))?;
             if v.get("iteration").and_then(serde_json::Value::as_u64).is_none() {
                 return Err(Error::bad_file(path, format!("line {}: no 'iteration'", i + 1)));
             }
@@ -285,7 +285,10 @@ fn rows(f: &Npz, path: &Path, name: &str, d: usize) -> Result<(usize, Vec<f64>)>
 fn ints_n(f: &Npz, path: &Path, name: &str, n: usize) -> Result<Vec<i64>> {
     let (s, v) = f.ints(name)?;
     if s != [n] {
-        return Err(Error::bad_file(path, format!("array '{name}' has shape {s:?}, expected ({n},)")));
+        return Err(Error::bad_file(
+            path,
+            format!("array '{name}' has shape {s:?}, expected ({n},)"),
+        ));
     }
     Ok(v)
 }
@@ -336,7 +339,12 @@ fn episodes_from_data(path: &Path, env: &dyn Env) -> Result<Vec<f64>> {
     if t.obs_dim != env.obs_dim() {
         return Err(Error::bad_file(
             path,
-            format!("{} observations per row, {} has {}", t.obs_dim, env.name(), env.obs_dim()),
+            format!(
+                "{} observations per row, {} has {}",
+                t.obs_dim,
+                env.name(),
+                env.obs_dim()
+            ),
         ));
     }
     let (o, d) = (t.obs_dim, env.bd_dim());
@@ -345,7 +353,10 @@ fn episodes_from_data(path: &Path, env: &dyn Env) -> Result<Vec<f64>> {
     for (e, &len) in t.lengths.iter().enumerate() {
         end += len as usize;
         if len == 0 || end > t.len() {
-            return Err(Error::bad_file(path, "episode lengths do not match the transitions"));
+            return Err(Error::bad_file(
+                path,
+                "episode lengths do not match the transitions",
+            ));
         }
         env.descriptor(&t.next_obs[(end - 1) * o..end * o], &mut bd[e * d..(e + 1) * d]);
     }
@@ -481,7 +492,12 @@ fn load_ns(dir: &Path) -> Result<PlotInput> {
         .and_then(|l| l.strip_prefix("# mbns ns:"))
         .and_then(|l| l.split("evaluator =").nth(1))
         .map(str::trim)
-        .ok_or_else(|| bad(&cp, "not written by mbns ns (no '# mbns ns: ... evaluator = ...' line)"))?;
+        .ok_or_else(|| {
+            bad(
+                &cp,
+                "not written by mbns ns (no '# mbns ns: ... evaluator = ...' line)",
+            )
+        })?;
     let (kind, env_name) = evaluator
         .split_once(':')
         .ok_or_else(|| bad(&cp, format!("evaluator '{evaluator}' names no environment")))?;
@@ -499,7 +515,10 @@ fn load_ns(dir: &Path) -> Result<PlotInput> {
     } else {
         let mut order: Vec<usize> = (0..members.n).collect();
         order.sort_by_key(|&i| member_gen[i]);
-        let bd = order.iter().flat_map(|&i| members.bd[i * d..(i + 1) * d].to_vec()).collect();
+        let bd = order
+            .iter()
+            .flat_map(|&i| members.bd[i * d..(i + 1) * d].to_vec())
+            .collect();
         let iteration = order.iter().map(|&i| member_gen[i]).collect();
         (
             Evaluations { bd, iteration },
@@ -553,7 +572,12 @@ pub fn load_all(dir: &Path, compare: &[PathBuf]) -> Result<(PlotInput, Vec<PlotI
             if !same {
                 return Err(bad(
                     c,
-                    format!("a folder of {}, but {} is of {}", o.env_name, dir.display(), main.env_name),
+                    format!(
+                        "a folder of {}, but {} is of {}",
+                        o.env_name,
+                        dir.display(),
+                        main.env_name
+                    ),
                 ));
             }
             Ok(o)
@@ -588,5 +612,52 @@ pub fn plot(dir: &Path, out: Option<&Path>, compare: &[PathBuf]) -> Result<Vec<P
             figs.abandon();
             Err(e)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn input(bd: Vec<f64>, iteration: Vec<i64>) -> PlotInput {
+        let env = crate::env::make("redundant_arm").unwrap();
+        let layout = env.layout().unwrap();
+        PlotInput {
+            dir: PathBuf::from("x"),
+            label: "x".into(),
+            source: Source::Run,
+            env_name: "redundant_arm".into(),
+            env,
+            layout,
+            cells: 10,
+            evaluations: Evaluations { bd, iteration },
+            evaluations_note: None,
+            iterations: vec![],
+            transfers: None,
+            training: vec![],
+            members: Members::default(),
+        }
+    }
+
+    #[test]
+    fn coverage_grows_per_iteration_block() {
+        // Two initial episodes in one cell, then an iteration adding two new cells and a repeat.
+        let bd = vec![0.05, 0.05, 0.06, 0.06, 0.55, 0.55, 0.95, 0.05, 0.951, 0.051];
+        let p = input(bd, vec![-1, -1, 0, 0, 0]);
+        assert_eq!(p.coverage_curve(10), vec![(2.0, 0.01), (5.0, 0.03)]);
+        assert_eq!(p.coverage_curve(1), vec![(2.0, 1.0), (5.0, 1.0)]);
+        assert!(input(vec![], vec![]).coverage_curve(10).is_empty());
+    }
+
+    #[test]
+    fn not_a_folder_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = load(dir.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("not a run folder") && e.contains(&dir.path().display().to_string()),
+            "{e}"
+        );
+        let e = load(&dir.path().join("gone")).unwrap_err().to_string();
+        assert!(e.contains("no such folder"), "{e}");
     }
 }
