@@ -115,7 +115,6 @@ pub fn by_name(name: &str) -> Option<Layout> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::Env;
 
     /// The reset observation of ball in cup puts the ball where the layout says it rests.
     #[test]

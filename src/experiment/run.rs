@@ -355,6 +355,9 @@ fn test_metrics(
     Ok((quartiles(&err), pe))
 }
 
+/// A trained model, its (epochs, holdout loss, seconds) and its holdout loss per epoch.
+type Trained = (EnsembleModel, (usize, f64, f64), Vec<f64>);
+
 fn train_model(
     cfg: &CheckedRunConfig,
     env: &dyn Env,
@@ -362,7 +365,7 @@ fn train_model(
     k: usize,
     warm: Option<&EnsembleModel>,
     progress: &mut dyn RunProgress,
-) -> Result<(EnsembleModel, (usize, f64, f64), Vec<f64>)> {
+) -> Result<Trained> {
     let t0 = Instant::now();
     let mut holdout = vec![];
     let max_epochs = cfg.train.max_epochs.unwrap_or(0) as u64;

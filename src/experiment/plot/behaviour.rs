@@ -18,7 +18,7 @@ pub const SHOWN: usize = 6;
 /// repeatedly the one farthest from those chosen.
 pub fn spread(bd: &[f64], bounds: &[[f64; 2]], k: usize) -> Vec<usize> {
     let d = bounds.len();
-    let n = if d == 0 { 0 } else { bd.len() / d };
+    let n = bd.len().checked_div(d).unwrap_or(0);
     if n == 0 || k == 0 {
         return vec![];
     }

@@ -10,10 +10,13 @@ use super::descriptor_map::{coords, draw_layout, layout_legend, views};
 use super::draw::{self, Area, Frame, Mark, Pending, Scale};
 use crate::Result;
 
+/// (iteration, [q1, median, q3]) of one error series.
+type Quartiles = Vec<(f64, [f64; 3])>;
+
 /// The error-per-iteration panel.
 fn errors(area: &Area, p: &PlotInput) -> Result<()> {
     let it = &p.iterations;
-    let series: [(&str, Vec<(f64, [f64; 3])>); 2] = [
+    let series: [(&str, Quartiles); 2] = [
         (
             "transferred (model vs real)",
             it.iter().map(|m| (m.iteration as f64, m.bd_error)).collect(),
@@ -23,7 +26,7 @@ fn errors(area: &Area, p: &PlotInput) -> Result<()> {
             it.iter().map(|m| (m.iteration as f64, m.test_bd_error)).collect(),
         ),
     ];
-    let has = |s: &Vec<(f64, [f64; 3])>| s.iter().any(|q| q.1[1].is_finite());
+    let has = |s: &Quartiles| s.iter().any(|q| q.1[1].is_finite());
     let mut frame = Frame::of(series.iter().flat_map(|(_, s)| {
         s.iter()
             .flat_map(|&(x, q)| [(x, q[0]), (x, q[2]), (x - 0.3, 0.0), (x + 0.3, q[1])])
@@ -73,7 +76,23 @@ pub fn draw(p: &PlotInput, figs: &mut Pending) -> Result<()> {
         });
     };
     let d = p.bd_dim();
-    let scale = Scale::of(t.disagreement.iter().copied());
+    // A few very uncertain individuals would make every other arrow the same dark colour: the
+    // scale stops at the 95th percentile when the maximum is far above it.
+    let mut scale = Scale::of(t.disagreement.iter().copied());
+    let mut sorted: Vec<f64> = t.disagreement.iter().copied().filter(|x| x.is_finite()).collect();
+    sorted.sort_by(f64::total_cmp);
+    let p95 = sorted
+        .get((sorted.len() * 95 / 100).min(sorted.len().saturating_sub(1)))
+        .copied();
+    let clipped = matches!(p95, Some(q) if q > scale.lo && scale.hi > 2.0 * q);
+    if let (true, Some(q)) = (clipped, p95) {
+        scale.hi = q;
+    }
+    let bar_label = if clipped {
+        "mean ensemble disagreement (top 5 % at the top colour)"
+    } else {
+        "mean ensemble disagreement"
+    };
     let vs = views(p);
     let n = t.iteration.len();
     let sub = format!(
@@ -115,7 +134,7 @@ pub fn draw(p: &PlotInput, figs: &mut Pending) -> Result<()> {
                 draw::arrow(&mut c, &v.frame, (q[v.dims.0], q[v.dims.1]), real[i], head, col)?;
             }
         }
-        draw::colorbar(&bar, scale, "mean ensemble disagreement", false)?;
+        draw::colorbar(&bar, scale, bar_label, false)?;
         errors(&err_area, p)?;
         let mut entries = vec![
             (
