@@ -77,10 +77,13 @@ fn arm(p: &PlotInput, chosen: &[usize], figs: &mut Pending, title: &str, sub: &s
             );
             let mut c = draw::chart(a, &caption, v.frame, &v.x_label, &v.y_label, false)?;
             draw_layout(&mut c, v, &p.layout, false)?;
+            // The path the descriptor follows (the observed end effector; on a model without
+            // projection it may leave the kinematics of the predicted angles).
+            let mut q = vec![0.0; d];
             let ee: Vec<(f64, f64)> = (0..=len)
                 .map(|t| {
-                    let pts = p.env.body_points(&s[t * o..(t + 1) * o]);
-                    pts.last().map_or((f64::NAN, f64::NAN), |q| (q[0], q[1]))
+                    p.env.descriptor(&s[t * o..(t + 1) * o], &mut q);
+                    (q[0], q[1])
                 })
                 .collect();
             let ts = moments(len);

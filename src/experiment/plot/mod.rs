@@ -595,6 +595,7 @@ pub fn plot(dir: &Path, out: Option<&Path>, compare: &[PathBuf]) -> Result<Vec<P
     if out.exists() && !out.is_dir() {
         return Err(bad(&out, "exists and is not a folder"));
     }
+    let created = !out.exists();
     std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
     let mut figs = draw::Pending::new(&out);
     let res = (|| {
@@ -610,6 +611,10 @@ pub fn plot(dir: &Path, out: Option<&Path>, compare: &[PathBuf]) -> Result<Vec<P
         Ok(()) => figs.commit(),
         Err(e) => {
             figs.abandon();
+            if created {
+                // Empty by now; a folder that holds anything else is left alone.
+                let _ = std::fs::remove_dir(&out);
+            }
             Err(e)
         }
     }
