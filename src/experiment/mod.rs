@@ -14,6 +14,7 @@ pub mod evaluated;
 pub mod methods;
 pub mod metrics;
 pub(crate) mod nullable;
+pub mod plot;
 pub mod plots;
 pub mod report;
 pub mod sweep;

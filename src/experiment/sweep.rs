@@ -929,7 +929,7 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) ->
             at: None,
             inner: &mut obs,
         };
-        let (_, _, model, _) = super::methods::model::bootstrap(&ctx, &mut core, &mut timer)?;
+        let (_, _, model, _, _) = super::methods::model::bootstrap(&ctx, &mut core, &mut timer)?;
         let g = timer.at.unwrap_or(0.0);
         (model, None, g)
     };

@@ -6,6 +6,7 @@
 pub mod model;
 pub mod random;
 pub mod real_ns;
+pub(crate) mod records;
 
 use std::path::Path;
 

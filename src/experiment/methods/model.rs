@@ -5,6 +5,7 @@
 use std::path::Path;
 use std::time::Instant;
 
+use super::records::{TrainingLog, TransferLog, jsonl, mean_disagreement, read_training};
 use super::{read_traj, traj_arrays};
 use crate::data::npz::write_npz;
 use crate::data::{TestTrajectories, Transitions, read_transitions, transition_arrays};
@@ -15,7 +16,7 @@ use crate::experiment::engine::{Core, Ctx, Method, RunProgress, to_json};
 use crate::experiment::metrics::{HorizonSummary, IterationMetrics, bd_distances, quartiles, summaries};
 use crate::experiment::test_set::TestSet;
 use crate::experiment::transfer::TransferRule;
-use crate::model::{EnsembleModel, ModelEvaluator, Propagator, train};
+use crate::model::{EnsembleModel, ModelEvaluator, train};
 use crate::ns::traj::{append_rows, empty_like};
 use crate::ns::{Aggregation, CoverageGrid, NsResult};
 use crate::policy::{EnvEvaluator, Evaluator, Trajectories};
@@ -33,6 +34,10 @@ pub struct ModelMethod {
     /// Epochs/loss/time of the model trained for the next search.
     pending_train: (usize, f64, f64),
     rule: Box<dyn TransferRule>,
+    /// Each transferred individual: predicted and real descriptor, disagreement.
+    transfers: TransferLog,
+    /// Holdout loss per epoch of each training, by the iteration whose search used the model.
+    training: Vec<TrainingLog>,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -56,17 +61,23 @@ pub(crate) fn train_model(
     k: usize,
     warm: Option<&EnsembleModel>,
     progress: &mut dyn RunProgress,
-) -> Result<(EnsembleModel, (usize, f64, f64))> {
+) -> Result<(EnsembleModel, TrainInfo, Vec<f64>)> {
     let t0 = Instant::now();
+    // The last attempt's curve (a retrained model restarts at epoch 1).
+    let mut curve: Vec<f64> = vec![];
     let max_epochs = cfg.train.max_epochs.unwrap_or(0) as u64;
     progress.phase(k, "train", max_epochs);
     let seed = Stream::Train(k as u64).seed(cfg.cfg.seed);
     let model = train(data, env.name(), &cfg.train, seed, warm, &mut |e| {
+        if e.epoch <= curve.len() {
+            curve.clear();
+        }
+        curve.push(e.holdout_loss);
         progress.tick(&format!("epoch {} holdout {:.4}", e.epoch, e.holdout_loss))
     })?;
     let s = &model.summary;
     let info = (s.epochs, s.holdout_loss, t0.elapsed().as_secs_f64());
-    Ok((model, info))
+    Ok((model, info, curve))
 }
 
 /// The bootstrap: the initializer's episodes (counted as real evaluations, iteration −1), their
@@ -76,7 +87,7 @@ pub(crate) fn bootstrap(
     ctx: &Ctx,
     core: &mut Core,
     progress: &mut dyn RunProgress,
-) -> Result<(Trajectories, Transitions, EnsembleModel, TrainInfo)> {
+) -> Result<(Trajectories, Transitions, EnsembleModel, TrainInfo, Vec<f64>)> {
     let c = &ctx.cfg.cfg;
     let init = crate::init::make(&c.init.method, &c.init.options)?;
     let tr = init.gather(ctx.env, c.init.episodes, Stream::Gather.seed(c.seed))?;
@@ -84,8 +95,8 @@ pub(crate) fn bootstrap(
     progress.gathered(&tr);
     let mut data = Transitions::new(ctx.env.obs_dim(), ctx.env.act_dim());
     data.extend_from(&tr);
-    let (model, info) = train_model(ctx.cfg, ctx.env, &data, 0, None, progress)?;
-    Ok((tr, data, model, info))
+    let (model, info, curve) = train_model(ctx.cfg, ctx.env, &data, 0, None, progress)?;
+    Ok((tr, data, model, info, curve))
 }
 
 /// Descriptor-error quartiles and prediction errors of `model` on the test set in iteration `k`.
@@ -114,35 +125,10 @@ fn test_metrics(
     Ok((quartiles(&err), pe))
 }
 
-fn mean_disagreement(model: &EnsembleModel, tr: &Trajectories) -> f64 {
-    if tr.n == 0 || model.members() < 2 {
-        return 0.0;
-    }
-    let (o, a) = (tr.obs_dim, tr.act_dim);
-    let mut obs = vec![];
-    let mut act = vec![];
-    for i in 0..tr.n {
-        let s = tr.states_of(i);
-        let ac = tr.actions_of(i);
-        for t in 0..tr.lengths[i] {
-            obs.extend_from_slice(&s[t * o..(t + 1) * o]);
-            act.extend_from_slice(&ac[t * a..(t + 1) * a]);
-        }
-    }
-    let n = obs.len() / o;
-    if n == 0 {
-        return 0.0;
-    }
-    let mut prop = Propagator::new(model, n, crate::model::Propagation::Mean);
-    let mut d = vec![0.0; n];
-    prop.disagreement(&obs, &act, &mut d);
-    d.iter().sum::<f64>() / n as f64
-}
-
 impl ModelMethod {
     /// The bootstrap: the initializer's data and the first model.
     pub fn start(ctx: &Ctx, core: &mut Core, progress: &mut dyn RunProgress) -> Result<Self> {
-        let (_, data, model, info) = bootstrap(ctx, core, progress)?;
+        let (_, data, model, info, curve) = bootstrap(ctx, core, progress)?;
         let p = crate::policy::Controller::new(ctx.env.obs_dim(), ctx.env.act_dim()).n_params();
         Ok(Self {
             data,
@@ -152,6 +138,11 @@ impl ModelMethod {
             model_archive: None,
             pending_train: info,
             rule: ctx.cfg.cfg.loop_.transfer.rule(ctx.cfg),
+            transfers: TransferLog::default(),
+            training: vec![TrainingLog {
+                iteration: 0,
+                holdout_loss: curve,
+            }],
         })
     }
 
@@ -174,6 +165,8 @@ impl ModelMethod {
             model_archive,
             pending_train: (ms.pending_epochs, ms.pending_holdout_loss, ms.pending_seconds),
             rule: ctx.cfg.cfg.loop_.transfer.rule(ctx.cfg),
+            transfers: TransferLog::read(&dir.join("transfers.npz"), ctx.env.bd_dim())?,
+            training: read_training(&dir.join("training.jsonl"))?,
         })
     }
 
@@ -268,7 +261,12 @@ impl Method for ModelMethod {
         } else {
             vec![]
         };
-        let disagreement = mean_disagreement(&self.model, &chosen);
+        let (disagreement, each) = mean_disagreement(&self.model, &chosen);
+        let tl = &mut self.transfers;
+        tl.iteration.extend(std::iter::repeat_n(k as i64, real.n));
+        tl.predicted_bd.extend_from_slice(&chosen.bd[..real.n * d]);
+        tl.bd.extend_from_slice(&real.bd);
+        tl.disagreement.extend_from_slice(&each[..real.n]);
 
         core.spend(&real, k as i64);
         let all: Vec<usize> = (0..real.n).collect();
@@ -321,9 +319,13 @@ impl Method for ModelMethod {
             } else {
                 None
             };
-            let (model, info) = train_model(cfg, env, &self.data, next, warm, progress)?;
+            let (model, info, curve) = train_model(cfg, env, &self.data, next, warm, progress)?;
             self.model = model;
             self.pending_train = info;
+            self.training.push(TrainingLog {
+                iteration: next,
+                holdout_loss: curve,
+            });
         }
         Ok(m)
     }
@@ -341,6 +343,9 @@ impl Method for ModelMethod {
             pending_seconds: self.pending_train.2,
             has_model_archive: self.model_archive.is_some(),
         };
+        write_npz(t.join("transfers.npz"), &self.transfers.arrays(self.real.bd_dim))?;
+        let tp = t.join("training.jsonl");
+        std::fs::write(&tp, jsonl(&self.training)).map_err(|e| Error::io(&tp, e))?;
         let sp = t.join("model.json");
         std::fs::write(&sp, to_json(&sp, &ms)?).map_err(|e| Error::io(&sp, e))
     }
@@ -354,6 +359,11 @@ impl Method for ModelMethod {
             write_npz(d.join("model_archive.npz"), &traj_arrays(ma, &vec![0; ma.n]))?;
         }
         write_npz(d.join("data.npz"), &transition_arrays(&self.data))?;
+        write_npz(d.join("transfers.npz"), &self.transfers.arrays(self.real.bd_dim))?;
+        let training = jsonl(&self.training);
+        crate::data::npz::write_atomic(&d.join("training.jsonl"), |w| {
+            std::io::Write::write_all(w, training.as_bytes())
+        })?;
         self.model.save(d.join("model.mbns"))
     }
 
