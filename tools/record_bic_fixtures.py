@@ -34,7 +34,8 @@ the first substep, the velocities those after the second. The reset observation 
 
 The first two files hold N trajectories each, covering three outcomes, in this order: no
 contact with the cup ("free"), contact without catch ("contact"), caught (early termination,
-with or without touching the cup first); `--per-outcome` sets how many of each (default 2 2 2).
+with or without touching the cup first); `--per-outcome` sets how many of each (default 2 2 2;
+the committed bic_actions.npz holds 2 2 1: its second catch was not waited for).
 - Controllers: the first candidates of each outcome in seed order, params drawn with
   `np.random.Generator(PCG64(seed))`, seed = 0, 1, 2, ... (plus the `--seed` offset; about
   1 in 100 touches the cup).
