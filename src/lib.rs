@@ -11,6 +11,7 @@ pub mod error;
 pub mod eval;
 pub mod experiment;
 pub mod init;
+pub mod limits;
 pub mod model;
 pub mod ns;
 pub mod policy;

@@ -17,8 +17,8 @@ pub struct BenchArgs {
     #[arg(long)]
     json: bool,
     /// Repeats; the median is reported.
-    #[arg(long, default_value_t = 5)]
-    repeats: usize,
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u16).range(1..))]
+    repeats: u16,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -65,7 +65,7 @@ pub fn median(xs: &[f64]) -> f64 {
 }
 
 pub fn run(a: BenchArgs) -> Result<()> {
-    let repeats = a.repeats.max(1);
+    let repeats = usize::from(a.repeats);
     let lines = match a.what {
         What::Env => bench_env(repeats)?,
         What::Train => bench_train()?,

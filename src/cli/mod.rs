@@ -4,6 +4,7 @@
 //! caused by the user's input (files, names, values) — which is every error the library returns.
 
 mod bench;
+mod lock;
 mod pipeline;
 mod progress;
 mod sweep;
@@ -108,35 +109,102 @@ pub(crate) fn parse_opts<T: serde::de::DeserializeOwned>(section: &str, opts: &[
         doc.push_str(&format!("{} = {v}\n", k.trim()));
     }
     toml::from_str(&doc).map_err(|e| {
-        // Name the key whose line the error points at.
-        let key = e
-            .span()
-            .and_then(|sp| doc[..sp.start.min(doc.len())].lines().count().checked_sub(1))
-            .and_then(|line| doc.lines().nth(line))
-            .and_then(|l| l.split_once(" = "))
-            .map(|(k, _)| format!("{section}.{k}: "))
-            .unwrap_or_else(|| format!("{section} option: "));
-        anyhow::anyhow!("{key}{}", e.message())
+        let keys: Vec<&str> = doc
+            .lines()
+            .filter_map(|l| l.split_once(" = ").map(|(k, _)| k))
+            .collect();
+        // An unknown field is named by the message (its span covers the whole table): the
+        // option whose last component it is.
+        let unknown = e
+            .message()
+            .strip_prefix("unknown field `")
+            .and_then(|r| r.split('`').next())
+            .and_then(|f| keys.iter().find(|k| **k == f || k.ends_with(&format!(".{f}"))));
+        // Otherwise the key on the line the error points at (lines counted by newlines before
+        // the span, so a span at a line's start is that line).
+        let key = unknown.copied().or_else(|| {
+            e.span()
+                .map(|sp| doc[..sp.start.min(doc.len())].matches('\n').count())
+                .and_then(|line| doc.lines().nth(line))
+                .and_then(|l| l.split_once(" = "))
+                .map(|(k, _)| k)
+        });
+        let key = key.map_or_else(|| format!("{section} option: "), |k| format!("{section}.{k}: "));
+        anyhow::anyhow!("{key}{}", e.message().trim())
     })
+}
+
+/// Checks, before any work, that an output file can be written: an existing path must be a
+/// regular file (never a device, FIFO or socket, which the rename would replace) and its folder
+/// must exist.
+pub(crate) fn check_out_file(p: &std::path::Path) -> Result<()> {
+    data::npz::check_output(p)?;
+    let dir = match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    if !dir.is_dir() {
+        bail!("{}: the folder {} does not exist", p.display(), dir.display());
+    }
+    Ok(())
+}
+
+/// Checks, before any work, that an output folder can be made: an existing path must be a folder.
+pub(crate) fn check_out_dir(p: &std::path::Path) -> Result<()> {
+    if p.exists() && !p.is_dir() {
+        bail!("{}: exists and is not a folder", p.display());
+    }
+    Ok(())
 }
 
 /// Parses the command line, runs it, and returns the exit code.
 pub fn main() -> i32 {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
+        Err(e) if e.use_stderr() => {
+            eprintln!("{}", clap_one_line(&e.render().to_string()));
+            return 2;
+        }
         Err(e) => {
-            let code = if e.use_stderr() { 2 } else { 0 };
+            // --help and --version.
             let _ = e.print();
-            return code;
+            return 0;
         }
     };
     match run(cli) {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_line(&e));
             2
         }
     }
+}
+
+/// clap's error as one line: its message and tips joined, usage dropped, a `--help` hint added.
+fn clap_one_line(text: &str) -> String {
+    let parts: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .collect();
+    format!("{} (see --help)", parts.join(" "))
+}
+
+/// An error and its causes on one line, skipping a cause already in the text before it (the
+/// library's I/O errors include their OS message, which is also their source).
+fn error_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let c = cause.to_string();
+        if line.contains(&c) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&c);
+    }
+    line.lines().map(str::trim).collect::<Vec<_>>().join(" ")
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -187,6 +255,7 @@ fn envs() -> Result<()> {
 }
 
 fn rollout(a: RolloutArgs, quiet: bool) -> Result<()> {
+    check_out_file(&a.out)?;
     let env = env::make(&a.env)?;
     let (n, p, params) = data::npz::read_params(&a.params)?;
     let ctrl = policy::Controller::new(env.obs_dim(), env.act_dim());
@@ -215,6 +284,7 @@ fn rollout(a: RolloutArgs, quiet: bool) -> Result<()> {
 }
 
 fn gather(a: GatherArgs, quiet: bool) -> Result<()> {
+    check_out_file(&a.out)?;
     let env = env::make(&a.env)?;
     let params: crate::init::InitParams = parse_opts("init", &a.opts)?;
     let init = crate::init::make(&a.init, &params)?;

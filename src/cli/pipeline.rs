@@ -1,6 +1,6 @@
 //! `train`, `eval`, `ns` and `run`: the study's pipeline from the command line.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use indicatif::ProgressBar;
@@ -32,6 +32,7 @@ pub struct TrainArgs {
 }
 
 pub fn train(a: TrainArgs, quiet: bool) -> Result<()> {
+    super::check_out_file(&a.out)?;
     let d = data::read_transitions(&a.data)?;
     let env_name = match a.env {
         Some(e) => e,
@@ -46,7 +47,7 @@ pub fn train(a: TrainArgs, quiet: bool) -> Result<()> {
             a.data.display(),
             d.obs_dim,
             d.act_dim,
-            env.name(),
+            env_name,
             env.obs_dim(),
             env.act_dim()
         );
@@ -104,6 +105,9 @@ pub struct EvalArgs {
 }
 
 pub fn eval(a: EvalArgs) -> Result<()> {
+    if let Some(out) = &a.out {
+        super::check_out_file(out)?;
+    }
     let model = EnsembleModel::load(&a.model)?;
     let test = TestTrajectories::read(&a.trajectories)?;
     let f = data::npz::Npz::read(&a.trajectories)?;
@@ -128,6 +132,10 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let mode: Propagation = a.propagation.parse()?;
     if a.horizons.contains(&0) {
         bail!("--horizons: each horizon must be at least 1");
+    }
+    let longest = test.steps.iter().copied().max().unwrap_or(0);
+    if let Some(h) = a.horizons.iter().find(|&&h| h > longest) {
+        bail!("--horizons: {h} is longer than the longest test trajectory ({longest} steps)");
     }
     let cl = ModelClosedLoop::new(&model, mode, a.seed);
     let e = prediction_errors(&cl, &test, &a.horizons)?;
@@ -206,6 +214,10 @@ pub struct NsArgs {
 }
 
 pub fn ns(a: NsArgs, quiet: bool) -> Result<()> {
+    super::check_out_dir(&a.out)?;
+    if a.model.is_none() && (a.model_termination || a.model_projection || a.propagation != "mean") {
+        bail!("--model-termination, --model-projection and --propagation need --model");
+    }
     let env = env::make(&a.env)?;
     let mut cfg: ns::NsConfig = parse_opts("ns", &a.opts)?;
     if let Some(g) = a.generations {
@@ -238,7 +250,14 @@ pub fn ns(a: NsArgs, quiet: bool) -> Result<()> {
         }
     };
     bar.finish_and_clear();
-    ns::write_outputs(&a.out, &res)?;
+    let existed = a.out.exists();
+    if let Err(e) = ns::write_outputs(&a.out, &res) {
+        // Nothing half-written: a folder this command made goes with its partial contents.
+        if !existed {
+            let _ = std::fs::remove_dir_all(&a.out);
+        }
+        return Err(e.into());
+    }
     if !quiet {
         let last = res.records.last();
         eprintln!(
@@ -330,12 +349,38 @@ pub fn run(a: RunArgs, quiet: bool) -> Result<()> {
     }
     // Everything is checked before anything is written.
     let checked = cfg.check()?;
+    if !resume && cfg == RunConfig::default() {
+        eprintln!(
+            "note: {} sets nothing: running the study's default configuration (mbns run --print-config shows it)",
+            a.config.as_deref().unwrap_or(Path::new("CONFIG")).display()
+        );
+    }
     let t0 = std::time::Instant::now();
     let mut bars = Bars {
         bar: ProgressBar::hidden(),
         quiet,
     };
-    let summary = experiment::run(&checked, &dir, resume, &mut bars)?;
+    // One writer per folder; the lock is held until this function returns.
+    let existed = dir.exists();
+    let lock = super::lock::lock_run_dir(&dir)?;
+    let summary = match experiment::run(&checked, &dir, resume, &mut bars) {
+        Ok(s) => s,
+        Err(e) => {
+            // A failed fresh run removes the folder it made, unless an iteration finished: its
+            // checkpoint is what `--resume` needs.
+            let finished = std::fs::read_dir(dir.join("checkpoints"))
+                .map(|r| {
+                    r.flatten()
+                        .any(|e| !e.file_name().to_string_lossy().starts_with('.'))
+                })
+                .unwrap_or(false);
+            if !existed && !finished {
+                drop(lock);
+                let _ = std::fs::remove_dir_all(&dir);
+            }
+            return Err(e.into());
+        }
+    };
     bars.bar.finish_and_clear();
     if !quiet {
         eprintln!(

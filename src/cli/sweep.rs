@@ -71,6 +71,13 @@ pub fn sweep(a: SweepArgs, quiet: bool) -> Result<()> {
         if n == 0 {
             anyhow::bail!("--emit-slurm: the number of shards must be at least 1");
         }
+        if n > sw.cells.len() {
+            anyhow::bail!(
+                "--emit-slurm: {n} shards for {} cells would leave tasks with nothing to run (at most {})",
+                sw.cells.len(),
+                sw.cells.len()
+            );
+        }
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let cfg = std::fs::canonicalize(&a.config).unwrap_or(a.config.clone());
         let out = std::fs::canonicalize(&dir).unwrap_or(dir.clone());

@@ -1,4 +1,4 @@
-//! Transitions and file I/O (npy/npz through npyz).
+//! Transitions and file I/O (npy/npz, checked on read).
 
 pub mod npz;
 
@@ -117,6 +117,9 @@ pub fn read_transitions(path: impl AsRef<std::path::Path>) -> crate::Result<Tran
     let (sa, act) = f.floats_nd("act", 2)?;
     let (sn, next_obs) = f.floats_nd("next_obs", 2)?;
     let n = so[0];
+    if so[1] == 0 || sa[1] == 0 {
+        return Err(bad(format!("obs {so:?} and act {sa:?} need at least one column")));
+    }
     if sa[0] != n || sn != so {
         return Err(bad(format!(
             "obs {so:?}, act {sa:?} and next_obs {sn:?} do not match"
@@ -231,6 +234,12 @@ impl TestTrajectories {
             return Err(bad(format!("'params' row {} is not finite", i / sp[1])));
         }
         let (n, slots, o) = (ss[0], ss[1], ss[2]);
+        // As `mbns rollout` refuses an empty parameter file, no test set is a test set of none.
+        if n == 0 || slots == 0 || o == 0 {
+            return Err(bad(format!(
+                "'{name}' has shape {ss:?}: no trajectories to evaluate on"
+            )));
+        }
         let mut steps = Vec::with_capacity(n);
         for i in 0..n {
             let s = &states[i * slots * o..(i + 1) * slots * o];

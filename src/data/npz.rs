@@ -1,16 +1,18 @@
-//! npy/npz reading and writing through `npyz`, so every file opens with `numpy.load` and files
-//! written by numpy (float64, float32, integers, unicode strings) are read.
+//! npy/npz reading and writing, so every file opens with `numpy.load` and files written by numpy
+//! (float64, float32, integers, bool, unicode and byte strings) are read.
 //!
-//! Reading loads a whole archive into memory as [`Array`]s; typed accessors check dtype and shape
-//! and return errors that name the file and the array. Writing goes to a temporary file in the
-//! destination folder, renamed into place once complete, so a failure never leaves a partial file.
+//! Reading loads a whole archive into memory as [`Array`]s after checking it: each zip entry's
+//! CRC-32 (numpy refuses a file whose check fails, so does this), each header's declared size
+//! against the bytes present and the memory available. Typed accessors check dtype and shape and
+//! return one-line errors that name the file, the array and its dtype as the file gives it.
+//! Writing stores arrays uncompressed by default, like `numpy.savez` (deflate on request), to a
+//! temporary file in the destination folder, renamed into place once complete, so a failure
+//! never leaves a partial file.
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{self, BufWriter, Read, Seek, Write};
+use std::io::{self, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
-
-use npyz::{TypeChar, WriterBuilder};
 
 use crate::{Error, Result};
 
@@ -98,56 +100,354 @@ impl Array {
 pub struct Npz {
     pub path: PathBuf,
     pub arrays: BTreeMap<String, Array>,
-    /// Arrays present but unreadable (an unsupported dtype): an error only if asked for.
+    /// Each array's dtype as the file gives it (numpy names: `int8`, `bool`, `float32`, …).
+    dtypes: BTreeMap<String, String>,
+    /// Arrays present but unreadable (an unsupported dtype, a malformed header): an error only if
+    /// asked for.
     unreadable: BTreeMap<String, String>,
 }
 
-/// Reads one array; the error is a message naming the array (the caller adds the file).
-fn read_npy<R: Read>(npy: npyz::NpyFile<R>, name: &str) -> Result<Array, String> {
-    let bad = |msg: String| format!("array '{name}': {msg}");
-    let shape: Vec<usize> = npy.shape().iter().map(|&d| d as usize).collect();
-    let fortran = matches!(npy.order(), npyz::Order::Fortran);
-    let ts = match npy.dtype() {
-        npyz::DType::Plain(ts) => ts,
-        other => return Err(bad(format!("unsupported dtype {}", other.descr()))),
+/// A Python literal of an npy header (the subset numpy writes).
+#[derive(Debug)]
+enum Lit {
+    Str(String),
+    Bool(bool),
+    Int(u64),
+    None,
+    Seq(Vec<Lit>),
+    Dict(Vec<(Lit, Lit)>),
+}
+
+/// A recursive-descent parser of the header dict; nesting is bounded so hostile input cannot
+/// exhaust the stack.
+struct LitParser<'a> {
+    s: &'a [u8],
+    i: usize,
+    depth: usize,
+}
+
+impl LitParser<'_> {
+    fn ws(&mut self) {
+        while self.i < self.s.len() && self.s[self.i].is_ascii_whitespace() {
+            self.i += 1;
+        }
+    }
+    fn err<T>(&self, what: &str) -> Result<T, String> {
+        Err(format!("malformed npy header: {what} at byte {}", self.i))
+    }
+    fn eat(&mut self, c: u8) -> bool {
+        self.ws();
+        if self.s.get(self.i) == Some(&c) {
+            self.i += 1;
+            true
+        } else {
+            false
+        }
+    }
+    fn value(&mut self) -> Result<Lit, String> {
+        self.ws();
+        if self.depth > 16 {
+            return self.err("nesting too deep");
+        }
+        let Some(&c) = self.s.get(self.i) else {
+            return self.err("unexpected end");
+        };
+        match c {
+            b'\'' | b'"' => {
+                self.i += 1;
+                let start = self.i;
+                while self.i < self.s.len() && self.s[self.i] != c {
+                    self.i += 1;
+                }
+                if self.i >= self.s.len() {
+                    return self.err("unterminated string");
+                }
+                let v = String::from_utf8_lossy(&self.s[start..self.i]).into_owned();
+                self.i += 1;
+                Ok(Lit::Str(v))
+            }
+            b'0'..=b'9' => {
+                let start = self.i;
+                while self.i < self.s.len() && self.s[self.i].is_ascii_digit() {
+                    self.i += 1;
+                }
+                let digits = std::str::from_utf8(&self.s[start..self.i]).unwrap_or("");
+                let v = digits
+                    .parse::<u64>()
+                    .map_err(|_| format!("malformed npy header: number {digits} out of range"))?;
+                // Python 2 long suffix.
+                if self.s.get(self.i) == Some(&b'L') {
+                    self.i += 1;
+                }
+                Ok(Lit::Int(v))
+            }
+            b'(' | b'[' | b'{' => {
+                let close = match c {
+                    b'(' => b')',
+                    b'[' => b']',
+                    _ => b'}',
+                };
+                self.i += 1;
+                self.depth += 1;
+                let mut items = Vec::new();
+                let mut pairs = Vec::new();
+                loop {
+                    if self.eat(close) {
+                        break;
+                    }
+                    let k = self.value()?;
+                    if c == b'{' {
+                        if !self.eat(b':') {
+                            return self.err("expected ':'");
+                        }
+                        let v = self.value()?;
+                        pairs.push((k, v));
+                    } else {
+                        items.push(k);
+                    }
+                    if self.eat(close) {
+                        break;
+                    }
+                    if !self.eat(b',') {
+                        return self.err("expected ','");
+                    }
+                }
+                self.depth -= 1;
+                Ok(if c == b'{' {
+                    Lit::Dict(pairs)
+                } else {
+                    Lit::Seq(items)
+                })
+            }
+            _ => {
+                for (word, lit) in [
+                    ("True", Lit::Bool(true)),
+                    ("False", Lit::Bool(false)),
+                    ("None", Lit::None),
+                ] {
+                    if self.s[self.i..].starts_with(word.as_bytes()) {
+                        self.i += word.len();
+                        return Ok(lit);
+                    }
+                }
+                self.err("unexpected character")
+            }
+        }
+    }
+}
+
+/// Element kinds this reader decodes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    Float,
+    Int,
+    Uint,
+    Bool,
+    /// numpy `U`: UTF-32 code points, `n` per element.
+    Unicode,
+    /// numpy `S`: bytes, `n` per element.
+    Bytes,
+}
+
+/// A parsed `descr`: kind, element size in bytes, byte order, and numpy's name for it.
+struct Dtype {
+    kind: Kind,
+    size: usize,
+    big_endian: bool,
+    name: String,
+}
+
+/// The first character of `s` and the rest (a descr may hold any UTF-8).
+fn split_first_char(s: &str) -> (&str, &str) {
+    let k = s.chars().next().map_or(0, char::len_utf8);
+    s.split_at(k)
+}
+
+/// numpy's name for a descr (`<i1` → `int8`, `|b1` → `bool`), for messages.
+fn numpy_name(descr: &str) -> String {
+    let body = descr.trim_start_matches(['<', '>', '|', '=']);
+    let (c, n) = split_first_char(body);
+    let bits = n.parse::<usize>().map(|b| b * 8);
+    match (c, bits) {
+        ("f", Ok(b)) => format!("float{b}"),
+        ("i", Ok(b)) => format!("int{b}"),
+        ("u", Ok(b)) => format!("uint{b}"),
+        ("c", Ok(b)) => format!("complex{b}"),
+        ("b", _) => "bool".to_string(),
+        ("U", _) => format!("str ({descr})"),
+        ("S", _) => format!("bytes ({descr})"),
+        ("O", _) => "object".to_string(),
+        _ => descr.to_string(),
+    }
+}
+
+fn parse_descr(descr: &str) -> Result<Dtype, String> {
+    let name = numpy_name(descr);
+    let unsupported = || format!("unsupported dtype {name}");
+    let mut chars = descr.chars();
+    let (big_endian, body) = match chars.next() {
+        Some('>') => (true, chars.as_str()),
+        Some('<' | '|' | '=') => (false, chars.as_str()),
+        _ => (false, descr),
     };
-    let size = ts.size_field();
-    let io = |e: io::Error| bad(format!("cannot read data: {e}"));
-    let data = match (ts.type_char(), size) {
-        (TypeChar::Float, 8) => Data::F64(npy.into_vec::<f64>().map_err(io)?),
-        (TypeChar::Float, 4) => Data::F32(npy.into_vec::<f32>().map_err(io)?),
-        (TypeChar::Int, 8) => Data::I64(npy.into_vec::<i64>().map_err(io)?),
-        (TypeChar::Int, 4) => Data::I64(widen(npy.into_vec::<i32>().map_err(io)?)),
-        (TypeChar::Int, 2) => Data::I64(widen(npy.into_vec::<i16>().map_err(io)?)),
-        (TypeChar::Int, 1) => Data::I64(widen(npy.into_vec::<i8>().map_err(io)?)),
-        (TypeChar::Uint, 8) => Data::U64(npy.into_vec::<u64>().map_err(io)?),
-        (TypeChar::Uint, 4) => Data::U64(widen(npy.into_vec::<u32>().map_err(io)?)),
-        (TypeChar::Uint, 2) => Data::U64(widen(npy.into_vec::<u16>().map_err(io)?)),
-        (TypeChar::Uint, 1) => Data::U64(widen(npy.into_vec::<u8>().map_err(io)?)),
-        (TypeChar::Bool, _) => Data::I64(
-            npy.into_vec::<bool>()
-                .map_err(io)?
-                .into_iter()
-                .map(i64::from)
+    let (c, n) = split_first_char(body);
+    let n: usize = n.parse().map_err(|_| unsupported())?;
+    let (kind, size) = match (c, n) {
+        ("f", 4 | 8) => (Kind::Float, n),
+        ("i", 1 | 2 | 4 | 8) => (Kind::Int, n),
+        ("u", 1 | 2 | 4 | 8) => (Kind::Uint, n),
+        ("b", 1) => (Kind::Bool, 1),
+        ("U", 1..) => (Kind::Unicode, n.checked_mul(4).ok_or_else(unsupported)?),
+        ("S", 1..) => (Kind::Bytes, n),
+        _ => return Err(unsupported()),
+    };
+    Ok(Dtype {
+        kind,
+        size,
+        big_endian,
+        name,
+    })
+}
+
+/// Splits an `.npy` image into (dtype, shape, fortran order, data bytes), checking the magic,
+/// the header and that the data holds exactly what the header declares.
+fn parse_header(bytes: &[u8]) -> Result<(Dtype, Vec<usize>, bool, &[u8]), String> {
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err("not an .npy array (bad magic)".into());
+    }
+    let (hlen, start): (usize, usize) = match bytes[6] {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
+        v => return Err(format!("unsupported npy format version {v}")),
+    };
+    let end = start
+        .checked_add(hlen)
+        .filter(|&e| e <= bytes.len())
+        .ok_or_else(|| format!("truncated npy header ({hlen} bytes declared)"))?;
+    let mut p = LitParser {
+        s: &bytes[start..end],
+        i: 0,
+        depth: 0,
+    };
+    let Lit::Dict(pairs) = p.value()? else {
+        return Err("malformed npy header: not a dict".into());
+    };
+    let (mut descr, mut fortran, mut shape) = (None, None, None);
+    for (k, v) in pairs {
+        match (k, v) {
+            (Lit::Str(k), Lit::Str(d)) if k == "descr" => descr = Some(d),
+            (Lit::Str(k), Lit::Seq(_)) if k == "descr" => return Err("unsupported dtype (structured)".into()),
+            (Lit::Str(k), Lit::Bool(b)) if k == "fortran_order" => fortran = Some(b),
+            (Lit::Str(k), Lit::Seq(dims)) if k == "shape" => {
+                let mut s = Vec::with_capacity(dims.len());
+                for d in dims {
+                    match d {
+                        Lit::Int(d) => {
+                            s.push(usize::try_from(d).map_err(|_| format!("dimension {d} out of range"))?)
+                        }
+                        _ => return Err("malformed npy header: shape holds a non-integer".into()),
+                    }
+                }
+                shape = Some(s);
+            }
+            (Lit::Str(k), _) if matches!(k.as_str(), "descr" | "fortran_order" | "shape") => {
+                return Err(format!("malformed npy header: bad value for '{k}'"));
+            }
+            _ => {}
+        }
+    }
+    let (Some(descr), Some(fortran), Some(shape)) = (descr, fortran, shape) else {
+        return Err("malformed npy header: needs 'descr', 'fortran_order' and 'shape'".into());
+    };
+    let dtype = parse_descr(&descr)?;
+    let data = &bytes[end..];
+    let mut dims: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
+    dims.push(dtype.size as u64);
+    let need = dims.iter().try_fold(1u64, |a, &d| a.checked_mul(d));
+    match need {
+        Some(n) if n == data.len() as u64 => Ok((dtype, shape, fortran, data)),
+        Some(n) => Err(format!(
+            "shape {shape:?} of {} needs {n} bytes, the array holds {}",
+            dtype.name,
+            data.len()
+        )),
+        None => Err(format!("shape {shape:?} overflows")),
+    }
+}
+
+fn chunks<const N: usize>(data: &[u8], big: bool) -> impl Iterator<Item = [u8; N]> + '_ {
+    data.chunks_exact(N).map(move |c| {
+        let mut b: [u8; N] = c.try_into().unwrap_or([0; N]);
+        if big {
+            b.reverse();
+        }
+        b
+    })
+}
+
+/// Decodes one `.npy` image; the error names what is wrong (the caller adds file and array).
+/// Sizes are checked against the bytes present before anything is allocated, so the output is
+/// never larger than 8 × the input.
+fn parse_npy(bytes: &[u8]) -> Result<(Array, String), String> {
+    let (dt, shape, fortran, d) = parse_header(bytes)?;
+    let big = dt.big_endian;
+    let data = match (dt.kind, dt.size) {
+        (Kind::Float, 8) => Data::F64(chunks::<8>(d, big).map(f64::from_le_bytes).collect()),
+        (Kind::Float, 4) => Data::F32(chunks::<4>(d, big).map(f32::from_le_bytes).collect()),
+        (Kind::Int, 8) => Data::I64(chunks::<8>(d, big).map(i64::from_le_bytes).collect()),
+        (Kind::Int, 4) => Data::I64(
+            chunks::<4>(d, big)
+                .map(|b| i32::from_le_bytes(b).into())
                 .collect(),
         ),
-        (TypeChar::UnicodeStr, _) | (TypeChar::ByteStr, _) => {
-            Data::Str(npy.into_vec::<String>().map_err(io)?)
-        }
-        _ => return Err(bad(format!("unsupported dtype {ts}"))),
+        (Kind::Int, 2) => Data::I64(
+            chunks::<2>(d, big)
+                .map(|b| i16::from_le_bytes(b).into())
+                .collect(),
+        ),
+        (Kind::Int, 1) => Data::I64(d.iter().map(|&b| (b as i8).into()).collect()),
+        (Kind::Uint, 8) => Data::U64(chunks::<8>(d, big).map(u64::from_le_bytes).collect()),
+        (Kind::Uint, 4) => Data::U64(
+            chunks::<4>(d, big)
+                .map(|b| u32::from_le_bytes(b).into())
+                .collect(),
+        ),
+        (Kind::Uint, 2) => Data::U64(
+            chunks::<2>(d, big)
+                .map(|b| u16::from_le_bytes(b).into())
+                .collect(),
+        ),
+        (Kind::Uint, 1) => Data::U64(d.iter().map(|&b| b.into()).collect()),
+        (Kind::Bool, _) => Data::I64(d.iter().map(|&b| i64::from(b != 0)).collect()),
+        (Kind::Unicode, n) => Data::Str(
+            d.chunks_exact(n)
+                .map(|e| {
+                    chunks::<4>(e, big)
+                        .map(u32::from_le_bytes)
+                        .take_while(|&c| c != 0)
+                        .map(|c| char::from_u32(c).unwrap_or(char::REPLACEMENT_CHARACTER))
+                        .collect()
+                })
+                .collect(),
+        ),
+        (Kind::Bytes, n) => Data::Str(
+            d.chunks_exact(n)
+                .map(|e| {
+                    let len = e.iter().position(|&b| b == 0).unwrap_or(e.len());
+                    String::from_utf8_lossy(&e[..len]).into_owned()
+                })
+                .collect(),
+        ),
+        _ => return Err(format!("unsupported dtype {}", dt.name)),
     };
     let mut arr = Array { shape, data };
-    if arr.data_len() != arr.len() {
-        return Err(bad(format!(
-            "{} values for shape {:?}",
-            arr.data_len(),
-            arr.shape
-        )));
-    }
     if fortran && arr.shape.len() > 1 {
         arr = to_c_order(arr);
     }
-    Ok(arr)
+    Ok((arr, dt.name))
 }
 
 impl Array {
@@ -160,10 +460,6 @@ impl Array {
             Data::Str(v) => v.len(),
         }
     }
-}
-
-fn widen<T: Copy, U: From<T>>(v: Vec<T>) -> Vec<U> {
-    v.into_iter().map(U::from).collect()
 }
 
 /// Reorders a Fortran-order array's data into C order.
@@ -205,47 +501,88 @@ fn to_c_order(a: Array) -> Array {
 
 impl Npz {
     /// Reads an `.npz` archive, or an `.npy` file as an archive holding one array `arr_0`.
+    /// Devices are refused and the file's size is checked against the memory available.
     pub fn read(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
-        let mut magic = [0u8; 6];
-        let n = read_up_to(&mut file, &mut magic).map_err(|e| Error::io(path, e))?;
-        file.rewind().map_err(|e| Error::io(path, e))?;
-        let mut arrays = BTreeMap::new();
-        let mut unreadable = BTreeMap::new();
-        if n >= 6 && &magic == b"\x93NUMPY" {
-            let npy = npyz::NpyFile::new(io::BufReader::new(file))
-                .map_err(|e| Error::bad_file(path, format!("not a valid .npy file: {e}")))?;
-            arrays.insert(
-                "arr_0".to_string(),
-                read_npy(npy, "arr_0").map_err(|e| Error::bad_file(path, e))?,
-            );
-        } else if n >= 4 && (magic[..4] == *b"PK\x03\x04" || magic[..4] == *b"PK\x05\x06") {
-            let mut npz = npyz::npz::NpzArchive::new(io::BufReader::new(file))
-                .map_err(|e| Error::bad_file(path, format!("not a valid .npz archive: {e}")))?;
-            let names: Vec<String> = npz.array_names().map(str::to_string).collect();
-            for name in names {
-                let npy = npz
-                    .by_name(&name)
-                    .map_err(|e| Error::bad_file(path, format!("array '{name}': {e}")))?
-                    .ok_or_else(|| Error::bad_file(path, format!("array '{name}' is missing")))?;
-                match read_npy(npy, &name) {
-                    Ok(arr) => {
-                        arrays.insert(name, arr);
+        let bytes = crate::limits::read_file(path)?;
+        Self::from_bytes(path, &bytes)
+    }
+
+    /// Parses the bytes of an `.npz` or `.npy` file; `path` names it in errors. Every zip entry's
+    /// CRC-32 is verified, and every size a header declares is checked against the bytes present
+    /// (and the memory available) before it is allocated.
+    pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Self> {
+        let mut npz = Self {
+            path: path.to_path_buf(),
+            arrays: BTreeMap::new(),
+            dtypes: BTreeMap::new(),
+            unreadable: BTreeMap::new(),
+        };
+        if bytes.starts_with(b"\x93NUMPY") {
+            let (arr, dtype) = parse_npy(bytes).map_err(|e| Error::bad_file(path, e))?;
+            npz.insert("arr_0".to_string(), Ok((arr, dtype)));
+        } else if bytes.starts_with(b"PK\x03\x04") || bytes.starts_with(b"PK\x05\x06") {
+            let bad = |msg: String| Error::bad_file(path, msg);
+            let mut zip = zip::ZipArchive::new(io::Cursor::new(bytes))
+                .map_err(|e| bad(format!("not a valid .npz archive: {}", one_line(&e.to_string()))))?;
+            let mut total = 0u64;
+            for i in 0..zip.len() {
+                let mut entry = zip
+                    .by_index(i)
+                    .map_err(|e| bad(format!("entry {i}: {}", one_line(&e.to_string()))))?;
+                let file_name = entry.name().to_string();
+                let name = file_name.strip_suffix(".npy").unwrap_or(&file_name).to_string();
+                let size = entry.size();
+                // Deflate can expand a small file a thousandfold: the declared size is what
+                // would be allocated, so it is checked first; reading stops one byte past it.
+                total = total.saturating_add(size);
+                crate::limits::check(&path.display().to_string(), total)?;
+                let mut buf = Vec::with_capacity(crate::limits::to_usize(
+                    &name,
+                    size.min(bytes.len() as u64 * 1032),
+                )?);
+                let read = (&mut entry).take(size.saturating_add(1)).read_to_end(&mut buf);
+                let corrupt = || bad(format!("array '{name}': bad CRC-32, the file is corrupted"));
+                match read {
+                    Err(e) if e.to_string().contains("checksum") => return Err(corrupt()),
+                    Err(e) => return Err(bad(format!("array '{name}': {}", one_line(&e.to_string())))),
+                    Ok(_) if buf.len() as u64 != size => {
+                        return Err(bad(format!(
+                            "array '{name}': holds {} bytes, the archive declares {size}",
+                            buf.len()
+                        )));
                     }
-                    Err(e) => {
-                        unreadable.insert(name, e);
-                    }
+                    Ok(_) if crc32fast::hash(&buf) != entry.crc32() => return Err(corrupt()),
+                    Ok(_) => {}
                 }
+                let parsed = parse_npy(&buf);
+                npz.insert(name, parsed);
             }
         } else {
             return Err(Error::bad_file(path, "neither an .npy nor an .npz file"));
         }
-        Ok(Self {
-            path: path.to_path_buf(),
-            arrays,
-            unreadable,
-        })
+        Ok(npz)
+    }
+
+    fn insert(&mut self, name: String, parsed: Result<(Array, String), String>) {
+        match parsed {
+            Ok((arr, dtype)) => {
+                debug_assert_eq!(arr.data_len(), arr.len());
+                self.dtypes.insert(name.clone(), dtype);
+                self.arrays.insert(name, arr);
+            }
+            Err(e) => {
+                self.unreadable
+                    .insert(name.clone(), format!("array '{name}': {e}"));
+            }
+        }
+    }
+
+    fn dtype_of(&self, name: &str, a: &Array) -> String {
+        self.dtypes
+            .get(name)
+            .cloned()
+            .unwrap_or_else(|| a.dtype_name().to_string())
     }
 
     /// The array `name`, or an error naming the file and the array.
@@ -278,7 +615,7 @@ impl Npz {
                     &self.path,
                     format!(
                         "array '{name}' has dtype {}, expected float64 or float32",
-                        a.dtype_name()
+                        self.dtype_of(name, a)
                     ),
                 ));
             }
@@ -311,7 +648,10 @@ impl Npz {
             _ => {
                 return Err(Error::bad_file(
                     &self.path,
-                    format!("array '{name}' has dtype {}, expected integers", a.dtype_name()),
+                    format!(
+                        "array '{name}' has dtype {}, expected integers",
+                        self.dtype_of(name, a)
+                    ),
                 ));
             }
         };
@@ -330,15 +670,9 @@ impl Npz {
     }
 }
 
-fn read_up_to(r: &mut impl Read, buf: &mut [u8]) -> io::Result<usize> {
-    let mut n = 0;
-    while n < buf.len() {
-        match r.read(&mut buf[n..])? {
-            0 => break,
-            k => n += k,
-        }
-    }
-    Ok(n)
+/// The first line of a library's message (some span several).
+fn one_line(s: &str) -> String {
+    s.lines().next().unwrap_or("").trim().to_string()
 }
 
 /// Reads an `(N, P)` float matrix of controller parameters from an `.npy` file, or from the
@@ -376,9 +710,24 @@ pub fn read_params(path: impl AsRef<Path>) -> Result<(usize, usize, Vec<f64>)> {
     Ok((n, p, v))
 }
 
+/// Refuses an output path that exists and is not a regular file: renaming over a device node,
+/// FIFO or socket would replace it (as root, `/dev/null` itself), and a directory cannot be
+/// replaced. Call it before the work that produces the output, so the work is not lost.
+pub fn check_output(path: &Path) -> Result<()> {
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_dir() => Err(Error::bad_file(path, "is a directory, not a file")),
+        Ok(m) if !m.is_file() => Err(Error::bad_file(
+            path,
+            "exists and is not a regular file (a device, FIFO or socket): not replaced",
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Writes `path` atomically: `write` fills a temporary file in the same folder, which is renamed
 /// over `path` only when it succeeded. On error nothing is left behind.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>) -> Result<()> {
+    check_output(path)?;
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -403,83 +752,151 @@ pub fn write_atomic(path: &Path, write: impl FnOnce(&mut BufWriter<File>) -> io:
     Ok(())
 }
 
-fn write_array<W: Write + Seek>(npz: &mut npyz::npz::NpzWriter<W>, name: &str, a: &Array) -> io::Result<()> {
-    // A fixed timestamp: the same arrays always give the same bytes.
-    let opts = zip::write::FileOptions::default()
-        .compression_method(zip::CompressionMethod::Deflated)
-        .last_modified_time(zip::DateTime::default());
-    let shape: Vec<u64> = a.shape.iter().map(|&d| d as u64).collect();
+/// How [`write_npz_with`] stores arrays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Compression {
+    /// Uncompressed, like `numpy.savez`: writing costs a copy.
+    #[default]
+    Stored,
+    /// Deflated, like `numpy.savez_compressed`: smaller, for archives kept in a repository.
+    Deflated,
+}
+
+/// The npy header (magic, version, padded dict) for an array of `descr` and `shape`, as numpy
+/// writes it: the data starts on a 64-byte boundary.
+fn npy_header(descr: &str, shape: &[usize]) -> Vec<u8> {
+    let dims = match shape {
+        [d] => format!("({d},)"),
+        _ => format!(
+            "({})",
+            shape.iter().map(usize::to_string).collect::<Vec<_>>().join(", ")
+        ),
+    };
+    let mut dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {dims}, }}");
+    let (version, prefix) = if dict.len() + 11 < 65_536 {
+        (1u8, 10)
+    } else {
+        (2u8, 12)
+    };
+    let total = (prefix + dict.len() + 1).div_ceil(64) * 64;
+    while prefix + dict.len() + 1 < total {
+        dict.push(' ');
+    }
+    dict.push('\n');
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(b"\x93NUMPY");
+    out.extend_from_slice(&[version, 0]);
+    if version == 1 {
+        out.extend_from_slice(&(dict.len() as u16).to_le_bytes());
+    } else {
+        out.extend_from_slice(&(dict.len() as u32).to_le_bytes());
+    }
+    out.extend_from_slice(dict.as_bytes());
+    out
+}
+
+/// Writes `v`'s little-endian bytes in blocks (one write per 64 KB, not per element).
+fn write_le<T: Copy, const N: usize>(
+    w: &mut impl Write,
+    v: &[T],
+    le: impl Fn(T) -> [u8; N],
+) -> io::Result<()> {
+    let mut buf = Vec::with_capacity(8192 * N);
+    for block in v.chunks(8192) {
+        buf.clear();
+        for &x in block {
+            buf.extend_from_slice(&le(x));
+        }
+        w.write_all(&buf)?;
+    }
+    Ok(())
+}
+
+/// Writes the `.npy` image of `a` (header, then data).
+fn write_npy_image(w: &mut impl Write, a: &Array) -> io::Result<()> {
     match &a.data {
-        Data::F64(v) => npz
-            .array::<f64>(name, opts)?
-            .default_dtype()
-            .shape(&shape)
-            .begin_nd()?
-            .extend(v.iter().copied()),
-        Data::F32(v) => npz
-            .array::<f32>(name, opts)?
-            .default_dtype()
-            .shape(&shape)
-            .begin_nd()?
-            .extend(v.iter().copied()),
-        Data::I64(v) => npz
-            .array::<i64>(name, opts)?
-            .default_dtype()
-            .shape(&shape)
-            .begin_nd()?
-            .extend(v.iter().copied()),
-        Data::U64(v) => npz
-            .array::<u64>(name, opts)?
-            .default_dtype()
-            .shape(&shape)
-            .begin_nd()?
-            .extend(v.iter().copied()),
+        Data::F64(v) => {
+            w.write_all(&npy_header("<f8", &a.shape))?;
+            write_le(w, v, f64::to_le_bytes)
+        }
+        Data::F32(v) => {
+            w.write_all(&npy_header("<f4", &a.shape))?;
+            write_le(w, v, f32::to_le_bytes)
+        }
+        Data::I64(v) => {
+            w.write_all(&npy_header("<i8", &a.shape))?;
+            write_le(w, v, i64::to_le_bytes)
+        }
+        Data::U64(v) => {
+            w.write_all(&npy_header("<u8", &a.shape))?;
+            write_le(w, v, u64::to_le_bytes)
+        }
         Data::Str(v) => {
             let width = v.iter().map(|s| s.chars().count()).max().unwrap_or(0).max(1);
-            let dtype = npyz::DType::Plain(
-                format!("<U{width}")
-                    .parse()
-                    .map_err(|e| io::Error::new(io::ErrorKind::InvalidInput, format!("{e}")))?,
-            );
-            let mut w = npz
-                .array::<str>(name, opts)?
-                .dtype(dtype)
-                .shape(&shape)
-                .begin_nd()?;
+            w.write_all(&npy_header(&format!("<U{width}"), &a.shape))?;
+            let mut buf = Vec::with_capacity(width * 4);
             for s in v {
-                w.push(s.as_str())?;
+                buf.clear();
+                let mut n = 0;
+                for c in s.chars() {
+                    buf.extend_from_slice(&(c as u32).to_le_bytes());
+                    n += 1;
+                }
+                buf.resize(buf.len() + (width - n) * 4, 0);
+                w.write_all(&buf)?;
             }
-            w.finish()
+            Ok(())
         }
     }
 }
 
-/// Writes `arrays` as an `.npz` archive (deflate-compressed), atomically.
+/// Bytes of `a`'s data (an upper bound for strings), to decide when zip64 is needed.
+fn data_bytes(a: &Array) -> u64 {
+    let n = a.len() as u64;
+    match &a.data {
+        Data::F32(_) => n * 4,
+        Data::Str(v) => n * 4 * v.iter().map(|s| s.chars().count()).max().unwrap_or(1).max(1) as u64,
+        _ => n * 8,
+    }
+}
+
+/// Writes `arrays` as an `.npz` archive, stored uncompressed like `numpy.savez`, atomically.
 pub fn write_npz(path: impl AsRef<Path>, arrays: &[(&str, Array)]) -> Result<()> {
+    write_npz_with(path, arrays, Compression::Stored)
+}
+
+/// Writes `arrays` as an `.npz` archive with the given compression, atomically. The bytes depend
+/// only on the arrays (a fixed timestamp).
+pub fn write_npz_with(
+    path: impl AsRef<Path>,
+    arrays: &[(&str, Array)],
+    compression: Compression,
+) -> Result<()> {
     let path = path.as_ref();
+    let method = match compression {
+        Compression::Stored => zip::CompressionMethod::Stored,
+        Compression::Deflated => zip::CompressionMethod::Deflated,
+    };
     write_atomic(path, |w| {
-        let mut npz = npyz::npz::NpzWriter::new(io::Cursor::new(Vec::new()));
+        let mut zip = zip::ZipWriter::new(w);
         for (name, a) in arrays {
-            write_array(&mut npz, name, a)?;
+            let opts = zip::write::FileOptions::default()
+                .compression_method(method)
+                .last_modified_time(zip::DateTime::default())
+                .large_file(data_bytes(a) > u32::MAX as u64 / 2);
+            zip.start_file(format!("{name}.npy"), opts)?;
+            write_npy_image(&mut zip, a)?;
         }
-        let cursor = npz.zip_writer().finish()?;
-        w.write_all(cursor.get_ref())
+        zip.finish()?;
+        Ok(())
     })
 }
 
 /// Writes one float64 array as an `.npy` file, atomically.
 pub fn write_npy(path: impl AsRef<Path>, shape: &[usize], data: &[f64]) -> Result<()> {
     let path = path.as_ref();
-    let shape: Vec<u64> = shape.iter().map(|&d| d as u64).collect();
-    write_atomic(path, |w| {
-        let mut out = npyz::WriteOptions::new()
-            .default_dtype()
-            .shape(&shape)
-            .writer(w)
-            .begin_nd()?;
-        out.extend(data.iter().copied())?;
-        out.finish()
-    })
+    let a = Array::f64(shape, data.to_vec());
+    write_atomic(path, |w| write_npy_image(w, &a))
 }
 
 #[cfg(test)]

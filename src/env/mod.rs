@@ -23,6 +23,11 @@ pub trait Env: Send + Sync {
     fn horizon(&self) -> usize;
     /// Bounds `[lo, hi]` of each behaviour-descriptor dimension.
     fn bd_bounds(&self) -> &[[f64; 2]];
+    /// Revision of the environment's semantics, bumped when a change makes old results (and
+    /// checkpoints) incomparable. Recorded in checkpoint digests.
+    fn revision(&self) -> u32 {
+        1
+    }
     /// Length of the behaviour descriptor.
     fn bd_dim(&self) -> usize {
         self.bd_bounds().len()

@@ -150,6 +150,9 @@ pub fn prediction_errors(
     ns: &[usize],
 ) -> Result<PredictionErrors> {
     let (o, a) = (model.obs_dim(), model.act_dim());
+    if test.n == 0 {
+        return Err(Error::invalid("trajectories", "no trajectories to evaluate on"));
+    }
     if test.obs_dim != o {
         return Err(Error::invalid(
             "trajectories",
@@ -175,8 +178,9 @@ pub fn prediction_errors(
         // Every (trajectory, start time) with t + n <= T.
         let starts: Vec<(usize, usize)> = (0..test.n)
             .flat_map(|i| {
+                // Checked: a horizon near usize::MAX must select nothing, not wrap around.
                 (0..=test.steps[i])
-                    .filter(move |&t| t + n <= test.steps[i])
+                    .filter(move |&t| t.checked_add(n).is_some_and(|end| end <= test.steps[i]))
                     .map(move |t| (i, t))
             })
             .collect();

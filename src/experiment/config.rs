@@ -197,6 +197,11 @@ impl RunConfig {
     /// Validates every value against the environment; errors name the key.
     pub fn check(&self) -> Result<CheckedRunConfig> {
         let env = crate::env::make(&self.env.name).map_err(|e| Error::invalid("env.name", e.to_string()))?;
+        // Option errors name their key in this file's terms (`init.options.beta`), not the method.
+        self.init.options.check().map_err(|e| match e {
+            Error::Invalid { what, msg } => Error::invalid(what.replacen("init.", "init.options.", 1), msg),
+            e => e,
+        })?;
         crate::init::make(&self.init.method, &self.init.options)
             .map_err(|e| Error::invalid("init.method", e.to_string()))?;
         if self.init.episodes == 0 {

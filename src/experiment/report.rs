@@ -40,16 +40,31 @@ pub fn load(dir: &Path) -> Result<(SweepInfo, Vec<CellResult>)> {
     let ip = dir.join("sweep.json");
     let text = std::fs::read_to_string(&ip).map_err(|e| Error::io(&ip, e))?;
     let info: SweepInfo = serde_json::from_str(&text).map_err(|e| Error::bad_file(&ip, e.to_string()))?;
-    let cells = info
-        .cell_ids
-        .iter()
-        .enumerate()
-        .filter_map(|(i, id)| {
-            let mut r = read_result(&dir.join("cells").join(id).join("result.json"))?;
-            r.index = i;
-            Some(r)
-        })
-        .collect();
+    let mut cells = Vec::new();
+    for (i, id) in info.cell_ids.iter().enumerate() {
+        let p = dir.join("cells").join(id).join("result.json");
+        // A missing result is a cell not run yet; one that exists must be this cell's, whole.
+        if !p.exists() {
+            continue;
+        }
+        let Some(mut r) = read_result(&p) else {
+            return Err(Error::bad_file(
+                &p,
+                "unreadable or truncated result (rerun the sweep to redo the cell)",
+            ));
+        };
+        if r.id != *id {
+            return Err(Error::bad_file(
+                &p,
+                format!(
+                    "holds the result of cell '{}', not of '{id}' (a copied file?)",
+                    r.id
+                ),
+            ));
+        }
+        r.index = i;
+        cells.push(r);
+    }
     Ok((info, cells))
 }
 

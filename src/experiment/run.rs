@@ -158,15 +158,17 @@ impl RunPaths {
     fn ckpt(&self, k: usize) -> PathBuf {
         self.dir.join("checkpoints").join(format!("iter-{k:04}"))
     }
-    fn latest_ckpt(&self) -> Option<(usize, PathBuf)> {
-        let rd = std::fs::read_dir(self.dir.join("checkpoints")).ok()?;
+    fn checkpoints(&self) -> Vec<(usize, PathBuf)> {
+        let Ok(rd) = std::fs::read_dir(self.dir.join("checkpoints")) else {
+            return vec![];
+        };
         rd.filter_map(|e| e.ok())
             .filter_map(|e| {
                 let name = e.file_name().into_string().ok()?;
                 let k: usize = name.strip_prefix("iter-")?.parse().ok()?;
                 Some((k, e.path()))
             })
-            .max_by_key(|(k, _)| *k)
+            .collect()
     }
 }
 
@@ -313,9 +315,13 @@ pub fn run(
         .as_deref()
         .map(|p| read_test_set(p, env))
         .transpose()?;
-    let mut st = match (resume, paths.latest_ckpt()) {
-        (true, Some((_, p))) => load_checkpoint(&p, env)?,
-        _ => bootstrap(cfg, env, progress)?,
+    let identity = CkptIdentity::of(c, env);
+    let mut st = match resume {
+        true => match resume_checkpoint(&paths, env, &identity)? {
+            Some(st) => st,
+            None => bootstrap(cfg, env, progress)?,
+        },
+        false => bootstrap(cfg, env, progress)?,
     };
     let budget = c.loop_.real_budget.unwrap_or(usize::MAX);
     let mut grid_cells = cfg.ns.cells();
@@ -457,7 +463,7 @@ pub fn run(
             st.model = model;
             st.pending_train = info;
         }
-        save_checkpoint(&paths, &st)?;
+        save_checkpoint(&paths, &st, &identity)?;
     }
     write_outputs(cfg, env, &paths, &st)
 }
@@ -552,7 +558,164 @@ struct CkptState {
     has_model_archive: bool,
 }
 
-fn save_checkpoint(paths: &RunPaths, st: &State) -> Result<()> {
+/// What a checkpoint was made with: the resolved configuration, the mbns version and the
+/// environment's revision. Resuming needs all three unchanged.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct CkptIdentity {
+    config: String,
+    mbns: String,
+    env_revision: u32,
+}
+
+impl CkptIdentity {
+    fn of(c: &super::config::RunConfig, env: &dyn Env) -> Self {
+        Self {
+            config: c.to_toml(),
+            mbns: env!("CARGO_PKG_VERSION").to_string(),
+            env_revision: env.revision(),
+        }
+    }
+}
+
+/// `digest.json` of a checkpoint: its identity and the CRC-32 of each of its files, written
+/// last, so a checkpoint without one is incomplete.
+#[derive(Serialize, Deserialize)]
+struct CkptDigest {
+    identity: CkptIdentity,
+    files: std::collections::BTreeMap<String, String>,
+}
+
+const CKPT_FILES: [&str; 6] = [
+    "data.npz",
+    "model.mbns",
+    "real.npz",
+    "model_archive.npz",
+    "metrics.jsonl",
+    "state.json",
+];
+
+fn file_crc(path: &Path) -> Result<String> {
+    let bytes = crate::limits::read_file(path)?;
+    Ok(format!("{:08x}", crc32fast::hash(&bytes)))
+}
+
+/// The configuration keys (dotted) whose values differ between two TOML texts.
+fn changed_keys(a: &str, b: &str) -> Vec<String> {
+    fn flat(prefix: &str, v: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    flat(&key, v, out);
+                }
+            }
+            v => {
+                out.insert(prefix.to_string(), v.to_string());
+            }
+        }
+    }
+    let parse = |s: &str| {
+        let mut m = std::collections::BTreeMap::new();
+        if let Ok(v) = s.parse::<toml::Table>() {
+            flat("", &toml::Value::Table(v), &mut m);
+        }
+        m
+    };
+    let (a, b) = (parse(a), parse(b));
+    let mut keys: Vec<String> = a
+        .keys()
+        .chain(b.keys())
+        .filter(|k| a.get(*k) != b.get(*k))
+        .cloned()
+        .collect();
+    keys.sort();
+    keys.dedup();
+    keys
+}
+
+/// Why a checkpoint cannot be resumed.
+enum CkptProblem {
+    /// Made with another configuration, mbns or environment: no older checkpoint helps.
+    Identity(String),
+    /// Incomplete or corrupted: an older checkpoint may be intact.
+    Damaged(Error),
+}
+
+fn verify_checkpoint(dir: &Path, identity: &CkptIdentity) -> std::result::Result<(), CkptProblem> {
+    let dp = dir.join("digest.json");
+    let damaged = |msg: String| CkptProblem::Damaged(Error::bad_file(&dp, msg));
+    let text = std::fs::read_to_string(&dp)
+        .map_err(|e| damaged(format!("unreadable ({e}): incomplete checkpoint")))?;
+    let d: CkptDigest = serde_json::from_str(&text).map_err(|e| damaged(format!("malformed: {e}")))?;
+    let what = dir.display();
+    if d.identity.mbns != identity.mbns {
+        return Err(CkptProblem::Identity(format!(
+            "{what}: written by mbns {}, this is {}",
+            d.identity.mbns, identity.mbns
+        )));
+    }
+    if d.identity.env_revision != identity.env_revision {
+        return Err(CkptProblem::Identity(format!(
+            "{what}: made with revision {} of the environment, which is now at {}",
+            d.identity.env_revision, identity.env_revision
+        )));
+    }
+    if d.identity.config != identity.config {
+        return Err(CkptProblem::Identity(format!(
+            "{what}: the run's config.toml changed since this checkpoint (keys: {}); resuming needs the configuration it was made with",
+            changed_keys(&d.identity.config, &identity.config).join(", ")
+        )));
+    }
+    for (name, crc) in &d.files {
+        let p = dir.join(name);
+        match file_crc(&p) {
+            Ok(c) if &c == crc => {}
+            Ok(_) => {
+                return Err(CkptProblem::Damaged(Error::bad_file(
+                    &p,
+                    "changed or corrupted since the checkpoint was written",
+                )));
+            }
+            Err(e) => return Err(CkptProblem::Damaged(e)),
+        }
+    }
+    Ok(())
+}
+
+/// The state of the newest intact checkpoint, falling back to the previous one (kept until the
+/// next is complete) when the newest is damaged, saying so; `None` when there is none.
+fn resume_checkpoint(paths: &RunPaths, env: &dyn Env, identity: &CkptIdentity) -> Result<Option<State>> {
+    let mut all = paths.checkpoints();
+    all.sort_by_key(|(k, _)| std::cmp::Reverse(*k));
+    let mut first_problem: Option<Error> = None;
+    for (_, p) in &all {
+        match verify_checkpoint(p, identity).map_err(|e| match e {
+            CkptProblem::Identity(m) => Err(Error::invalid("--resume", m)),
+            CkptProblem::Damaged(e) => Ok(e),
+        }) {
+            Ok(()) => {
+                if let Some(e) = &first_problem {
+                    eprintln!("note: {e}; resuming from the previous checkpoint {}", p.display());
+                }
+                return load_checkpoint(p, env).map(Some);
+            }
+            Err(Err(identity_error)) => return Err(identity_error),
+            Err(Ok(damage)) => {
+                first_problem.get_or_insert(damage);
+            }
+        }
+    }
+    match first_problem {
+        Some(e) => Err(e),
+        None => Ok(None),
+    }
+}
+
+fn save_checkpoint(paths: &RunPaths, st: &State, identity: &CkptIdentity) -> Result<()> {
     let root = paths.dir.join("checkpoints");
     std::fs::create_dir_all(&root).map_err(|e| Error::io(&root, e))?;
     let tmp = tempfile::Builder::new()
@@ -585,14 +748,31 @@ fn save_checkpoint(paths: &RunPaths, st: &State) -> Result<()> {
         serde_json::to_string_pretty(&cs).unwrap_or_default(),
     )
     .map_err(|e| Error::io(t, e))?;
+    let mut files = std::collections::BTreeMap::new();
+    for name in CKPT_FILES {
+        let p = t.join(name);
+        if p.exists() {
+            files.insert(name.to_string(), file_crc(&p)?);
+        }
+    }
+    let digest = CkptDigest {
+        identity: identity.clone(),
+        files,
+    };
+    std::fs::write(
+        t.join("digest.json"),
+        serde_json::to_string_pretty(&digest).unwrap_or_default(),
+    )
+    .map_err(|e| Error::io(t, e))?;
     let dst = paths.ckpt(st.done);
     if dst.exists() {
         std::fs::remove_dir_all(&dst).map_err(|e| Error::io(&dst, e))?;
     }
     let kept = tmp.keep();
     std::fs::rename(&kept, &dst).map_err(|e| Error::io(&dst, e))?;
-    // Older checkpoints are superseded.
-    for k in 0..st.done {
+    // Older checkpoints are superseded; the previous one is kept, for `--resume` to fall back
+    // on should this one be damaged.
+    for k in 0..st.done.saturating_sub(1) {
         let _ = std::fs::remove_dir_all(paths.ckpt(k));
     }
     Ok(())

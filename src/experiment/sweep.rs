@@ -607,6 +607,24 @@ pub struct CellResult {
     pub train_seconds: f64,
     #[serde(default)]
     pub eval_seconds: f64,
+    /// What the cell was computed with ([`cell_identity`]): a cell whose identity no longer
+    /// matches the sweep (its base configuration, mbns or the environment changed) is rerun.
+    #[serde(default)]
+    pub identity: String,
+}
+
+/// The identity of a cell's result: mbns version, environment revision and a CRC-32 of the
+/// cell's resolved configuration.
+pub fn cell_identity(sw: &Sweep, cell: &Cell) -> Result<String> {
+    let cfg = sw.cell_config(cell)?;
+    let env = crate::env::make(&cfg.cfg.env.name)?;
+    Ok(format!(
+        "mbns {}, {} revision {}, config crc32 {:08x}",
+        env!("CARGO_PKG_VERSION"),
+        env.name(),
+        env.revision(),
+        crc32fast::hash(cfg.cfg.to_toml().as_bytes())
+    ))
 }
 
 /// The grid description written to `DIR/sweep.json` (identical for every shard).
@@ -913,6 +931,7 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) ->
         gather_seconds,
         train_seconds,
         eval_seconds,
+        identity: cell_identity(sw, cell)?,
     })
 }
 
@@ -951,13 +970,21 @@ pub fn run(
         .iter()
         .filter(|c| shard.is_none_or(|s| c.index % s.count == s.index))
         .collect();
-    let pending: Vec<&Cell> = selected
-        .iter()
-        .copied()
-        .filter(|c| {
-            read_result(&result_path(dir, &c.id)).is_none_or(|r| r.index != c.index || r.seed != c.seed)
-        })
-        .collect();
+    let mut pending: Vec<&Cell> = Vec::new();
+    for c in selected.iter().copied() {
+        let identity = cell_identity(sw, c)?;
+        match read_result(&result_path(dir, &c.id)) {
+            Some(r) if r.index == c.index && r.seed == c.seed && r.identity == identity => {}
+            Some(_) => {
+                // Computed with another configuration (or a stale copy): redone from scratch,
+                // its run folder too, so results never mix two configurations.
+                let cell_dir = dir.join("cells").join(&c.id);
+                std::fs::remove_dir_all(&cell_dir).map_err(|e| Error::io(&cell_dir, e))?;
+                pending.push(c);
+            }
+            None => pending.push(c),
+        }
+    }
     let skipped = selected.len() - pending.len();
     let mut tests = BTreeMap::new();
     for c in &pending {

@@ -55,6 +55,7 @@ impl Initializer for Brownian {
     }
 
     fn gather(&self, env: &dyn Env, episodes: usize, seed: u64) -> Result<Trajectories> {
+        super::check_episodes(env, episodes)?;
         let (s, a) = (self.sigma, env.act_dim());
         Ok(open_loop(env, episodes, seed, |rng, seq| {
             sequence(rng, s, a, seq)

@@ -159,6 +159,7 @@ impl Initializer for ColoredNoise {
     }
 
     fn gather(&self, env: &dyn Env, episodes: usize, seed: u64) -> Result<Trajectories> {
+        super::check_episodes(env, episodes)?;
         let (h, a, scale) = (env.horizon(), env.act_dim(), self.scale);
         let noise = PowerLaw::new(h, self.beta, self.fmin)?;
         Ok(open_loop(env, episodes, seed, |rng, seq| {

@@ -87,6 +87,7 @@ impl Initializer for Levy {
     }
 
     fn gather(&self, env: &dyn Env, episodes: usize, seed: u64) -> Result<Trajectories> {
+        super::check_episodes(env, episodes)?;
         let (al, sc, a) = (self.alpha, self.scale, env.act_dim());
         Ok(open_loop(env, episodes, seed, |rng, seq| {
             sequence(rng, al, sc, a, seq)

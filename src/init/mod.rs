@@ -188,6 +188,18 @@ pub fn make(name: &str, params: &InitParams) -> Result<Box<dyn Initializer>> {
         })
 }
 
+/// Refuses a budget whose trajectories (and the transitions made of them) would not fit in
+/// memory, or whose size overflows: `episodes` is a user number.
+pub fn check_episodes(env: &dyn Env, episodes: usize) -> Result<()> {
+    let (h, o, a) = (env.horizon() as u64, env.obs_dim() as u64, env.act_dim() as u64);
+    let p = crate::policy::Controller::new(env.obs_dim(), env.act_dim()).n_params() as u64;
+    // Per episode, f64s: states, actions and the generated action sequence, parameters and
+    // descriptor, then the transitions (obs, act, next_obs, episode index).
+    let per_episode = 2 * (h + 1) * o + 3 * h * a + p + env.bd_dim() as u64 + h;
+    crate::limits::check_product("episodes", &[episodes as u64, per_episode, 8])?;
+    Ok(())
+}
+
 /// Runs `episodes` open-loop episodes on `env`: `generate(rng, actions)` writes the whole action
 /// sequence of an episode (`horizon × act_dim`, row-major) from that episode's own generator
 /// `task_rng(seed, i)`. Sequences are clipped to `[-1, 1]` and generated in parallel; the

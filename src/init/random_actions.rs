@@ -48,6 +48,7 @@ impl Initializer for RandomActions {
     }
 
     fn gather(&self, env: &dyn Env, episodes: usize, seed: u64) -> Result<Trajectories> {
+        super::check_episodes(env, episodes)?;
         let (r, a) = (self.repeat, env.act_dim());
         Ok(open_loop(env, episodes, seed, |rng, seq| {
             sequence(rng, r, a, seq)

@@ -40,6 +40,7 @@ impl Initializer for RandomPolicies {
     }
 
     fn gather(&self, env: &dyn Env, episodes: usize, seed: u64) -> Result<Trajectories> {
+        super::check_episodes(env, episodes)?;
         let p = Controller::new(env.obs_dim(), env.act_dim()).n_params();
         let mut params = vec![0.0; episodes * p];
         for (i, row) in params.chunks_exact_mut(p).enumerate() {

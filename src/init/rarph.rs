@@ -48,6 +48,7 @@ impl Initializer for Rarph {
     }
 
     fn gather(&self, env: &dyn Env, episodes: usize, seed: u64) -> Result<Trajectories> {
+        super::check_episodes(env, episodes)?;
         let (h, a) = (env.horizon(), env.act_dim());
         let ctrl = Controller::new(env.obs_dim(), a);
         let p = ctrl.n_params();

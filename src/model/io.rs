@@ -173,13 +173,22 @@ impl EnsembleModel {
     /// Writes the model to `path` (temporary file + rename).
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         let bytes = to_bytes(self);
+        // JSON has no NaN or infinity: a model whose header holds one would be written but never
+        // load. Nothing is written unless the bytes read back.
+        from_bytes(&bytes).map_err(|m| {
+            Error::invalid(
+                path.as_ref().display().to_string(),
+                format!("the model would not load back ({m}); not written"),
+            )
+        })?;
         crate::data::npz::write_atomic(path.as_ref(), |w| w.write_all(&bytes))
     }
 
     /// Reads and validates a model file; any problem is one error naming the file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        // Bounded: `/dev/zero` or a huge file is refused instead of read until memory runs out.
+        let bytes = crate::limits::read_file(path)?;
         from_bytes(&bytes).map_err(|m| Error::bad_file(path, m))
     }
 }

@@ -54,6 +54,36 @@ impl Normalizer {
         }
     }
 
+    /// Refuses statistics that overflowed (values like ±1e200 square to infinity): the error
+    /// names the column, so training fails instead of writing a model nothing can load.
+    pub fn check_finite(&self) -> Result<()> {
+        let o = self.out_mean.len();
+        let col = |j: usize| {
+            if j < o {
+                format!("obs column {j}")
+            } else {
+                format!("act column {}", j - o)
+            }
+        };
+        for (j, (m, s)) in self.in_mean.iter().zip(&self.in_std).enumerate() {
+            if !(m.is_finite() && s.is_finite()) {
+                return Err(Error::invalid(
+                    "transitions",
+                    format!("{}: mean {m}, std {s}: values too large to normalise", col(j)),
+                ));
+            }
+        }
+        for (j, (m, s)) in self.out_mean.iter().zip(&self.out_std).enumerate() {
+            if !(m.is_finite() && s.is_finite()) {
+                return Err(Error::invalid(
+                    "transitions",
+                    format!("next_obs - obs column {j}: mean {m}, std {s}: values too large to normalise"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Observation dimension.
     pub fn obs_dim(&self) -> usize {
         self.out_mean.len()

@@ -150,13 +150,41 @@ impl TrainConfig {
         if !(self.min_rel_improvement.is_finite() && self.min_rel_improvement >= 0.0) {
             return bad("min_rel_improvement", "must be finite and >= 0");
         }
-        if self.max_steps == 0 || self.max_epochs == Some(0) {
-            return bad("max_steps", "max_steps and max_epochs must be positive");
+        if self.max_steps == 0 {
+            return bad("max_steps", "must be positive");
+        }
+        if self.max_epochs == Some(0) {
+            return bad("max_epochs", "must be positive");
         }
         if !(self.std_floor.is_finite() && self.std_floor >= 0.0) {
             return bad("std_floor", "must be finite and >= 0");
         }
         Ok(CheckedTrainConfig(self.clone()))
+    }
+
+    /// Refuses a configuration whose training buffers for `n_rows` transitions would not fit in
+    /// memory, naming the key that dominates (`batch_size` or `hidden`).
+    pub fn check_memory(&self, obs_dim: usize, act_dim: usize, n_rows: usize) -> Result<()> {
+        let arch = self.arch(obs_dim, act_dim);
+        // u128: products of user numbers cannot overflow it (each factor is below 2^64).
+        let len: u128 = arch
+            .layer_dims()
+            .iter()
+            .map(|&(i, o)| (i as u128 + 1) * o as u128)
+            .sum();
+        let members = self.members as u128;
+        let maxh = self.hidden.iter().copied().max().unwrap_or(0) as u128;
+        let per_row = (arch.in_dim + obs_dim + 2 * arch.out_dim) as u128
+            + self.hidden.iter().map(|&h| h as u128).sum::<u128>()
+            + 2 * maxh;
+        // f32s: per member weights, gradient and Adam moments, plus the best weights kept;
+        // per member batch buffers; the normalised rows.
+        let weights = 4 * members * 5 * len;
+        let batch = 4 * members * self.batch_size as u128 * per_row;
+        let rows = 4 * n_rows as u128 * (arch.in_dim + obs_dim) as u128;
+        let total = u64::try_from(weights + batch + rows).unwrap_or(u64::MAX);
+        let key = if batch > weights { "batch_size" } else { "hidden" };
+        crate::limits::check(&format!("model config '{key}'"), total)
     }
 
     /// The network shape for the given dimensions.
@@ -477,9 +505,11 @@ pub fn train(
             format!("{n_all} transitions are too few to hold out a validation set (need at least 2)"),
         ));
     }
+    cfg.check_memory(o, a, n_all)?;
     let arch = cfg.arch(o, a);
     let bounds = cfg.bounds();
     let norm = Normalizer::fit(data, cfg.std_floor);
+    norm.check_finite()?;
 
     let mut net = match init {
         Some(m) => {

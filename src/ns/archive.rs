@@ -12,8 +12,12 @@ use crate::policy::Trajectories;
 use crate::rng::Rng;
 
 /// Who is added to the archive each generation.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "strategy", rename_all = "snake_case", deny_unknown_fields)]
+///
+/// In a configuration `strategy` may be left out (`[ns.archive]` with only `lambda_add`, or
+/// `--opt archive.lambda_add=10`): it is then `random`, the default, and every field not given
+/// keeps its default.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(tag = "strategy", rename_all = "snake_case")]
 pub enum AddStrategy {
     /// `lambda_add` candidates drawn uniformly (the study's choice, 6 per generation).
     Random {
@@ -48,6 +52,66 @@ pub enum AddStrategy {
         #[serde(default = "default_raise_factor")]
         raise_factor: f64,
     },
+}
+
+/// The table as written: every field optional, so a sub-table can set one field alone.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AddTable {
+    strategy: Option<String>,
+    lambda_add: Option<usize>,
+    initial: Option<f64>,
+    lower_after: Option<usize>,
+    lower_factor: Option<f64>,
+    raise_above: Option<usize>,
+    raise_factor: Option<f64>,
+}
+
+impl<'de> Deserialize<'de> for AddStrategy {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let t = AddTable::deserialize(d)?;
+        let strategy = t.strategy.as_deref().unwrap_or("random");
+        let threshold_keys = [
+            ("initial", t.initial.is_some()),
+            ("lower_after", t.lower_after.is_some()),
+            ("lower_factor", t.lower_factor.is_some()),
+            ("raise_above", t.raise_above.is_some()),
+            ("raise_factor", t.raise_factor.is_some()),
+        ];
+        match strategy {
+            "random" | "novel" => {
+                if let Some((k, _)) = threshold_keys.iter().find(|(_, set)| *set) {
+                    return Err(D::Error::custom(format!(
+                        "`{k}` belongs to strategy = \"threshold\", not {strategy}"
+                    )));
+                }
+                let lambda_add = t.lambda_add.unwrap_or_else(default_lambda_add);
+                Ok(if strategy == "random" {
+                    AddStrategy::Random { lambda_add }
+                } else {
+                    AddStrategy::Novel { lambda_add }
+                })
+            }
+            "threshold" => {
+                if t.lambda_add.is_some() {
+                    return Err(D::Error::custom(
+                        "`lambda_add` belongs to strategy = \"random\" or \"novel\", not threshold",
+                    ));
+                }
+                Ok(AddStrategy::Threshold {
+                    initial: t.initial.unwrap_or_else(default_initial),
+                    lower_after: t.lower_after.unwrap_or_else(default_lower_after),
+                    lower_factor: t.lower_factor.unwrap_or_else(default_lower_factor),
+                    raise_above: t.raise_above.unwrap_or_else(default_raise_above),
+                    raise_factor: t.raise_factor.unwrap_or_else(default_raise_factor),
+                })
+            }
+            s => Err(D::Error::custom(format!(
+                "unknown archive strategy `{s}` (random, novel, threshold)"
+            ))),
+        }
+    }
 }
 
 fn default_lambda_add() -> usize {

@@ -13,8 +13,12 @@ use serde::{Deserialize, Serialize};
 use crate::rng::{Rng, derive_seed, task_rng};
 
 /// A mutation operator on genomes bounded in `[lo, hi]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+///
+/// In a configuration `kind` may be left out (`[ns.mutation]` with only `eta`, or
+/// `--opt mutation.eta=20`): it is then `polynomial`, the default, and every field not given
+/// keeps its default.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Mutation {
     /// Deb's polynomial bounded mutation, as DEAP's `mutPolynomialBounded`.
     Polynomial {
@@ -35,6 +39,47 @@ pub enum Mutation {
         #[serde(default = "default_indpb")]
         indpb: f64,
     },
+}
+
+/// The table as written: every field optional, so a sub-table can set one field alone.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MutationTable {
+    kind: Option<String>,
+    eta: Option<f64>,
+    indpb: Option<f64>,
+    sigma: Option<f64>,
+}
+
+impl<'de> Deserialize<'de> for Mutation {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let t = MutationTable::deserialize(d)?;
+        let indpb = t.indpb.unwrap_or_else(default_indpb);
+        match t.kind.as_deref().unwrap_or("polynomial") {
+            "polynomial" => match t.sigma {
+                Some(_) => Err(D::Error::custom(
+                    "`sigma` belongs to kind = \"gaussian\", not polynomial",
+                )),
+                None => Ok(Mutation::Polynomial {
+                    eta: t.eta.unwrap_or_else(default_eta),
+                    indpb,
+                }),
+            },
+            "gaussian" => match t.eta {
+                Some(_) => Err(D::Error::custom(
+                    "`eta` belongs to kind = \"polynomial\", not gaussian",
+                )),
+                None => Ok(Mutation::Gaussian {
+                    sigma: t.sigma.unwrap_or_else(default_sigma),
+                    indpb,
+                }),
+            },
+            k => Err(D::Error::custom(format!(
+                "unknown mutation kind `{k}` (polynomial, gaussian)"
+            ))),
+        }
+    }
 }
 
 fn default_eta() -> f64 {

@@ -120,7 +120,33 @@ fn bad(key: &str, msg: String) -> Error {
 impl NsConfig {
     /// The largest archive this configuration can build.
     pub fn max_archive(&self) -> usize {
-        self.archive.max_added(self.mu) + self.generations * self.archive.max_added(self.lambda)
+        // Saturating: `generations` is a user number; an absurd one is refused by the memory
+        // check, not wrapped around.
+        self.archive.max_added(self.mu).saturating_add(
+            self.generations
+                .saturating_mul(self.archive.max_added(self.lambda)),
+        )
+    }
+
+    /// Refuses a search whose archive and evaluation log (and their copies for writing) would
+    /// not fit in memory, naming `ns.generations`.
+    pub fn check_memory(&self, env: &dyn Env) -> Result<()> {
+        let (h, o, a, d) = (
+            env.horizon() as u128,
+            env.obs_dim() as u128,
+            env.act_dim() as u128,
+            env.bd_dim() as u128,
+        );
+        let p = Controller::new(env.obs_dim(), env.act_dim()).n_params() as u128;
+        // f64s per archive member: trajectory, genome, descriptor, generation and novelty.
+        let member = 8 * ((h + 1) * o + h * a + p + d + 2);
+        let evaluations = (self.mu as u128) + self.generations as u128 * self.lambda as u128;
+        // Per evaluation: its descriptor and generation, plus one log record per generation.
+        let log = evaluations * 8 * (d + 1) + self.generations as u128 * 128;
+        // The outputs are written from copies of these.
+        let population = 3 * (self.mu as u128 + self.lambda as u128) * member;
+        let total = 2 * (self.max_archive() as u128 * member + log) + population;
+        crate::limits::check("ns.generations", u64::try_from(total).unwrap_or(u64::MAX))
     }
 
     /// Validates the configuration for descriptors of `bd_dim` dimensions. Errors name the key
@@ -144,7 +170,7 @@ impl NsConfig {
                 "lambda = 0: each generation needs at least one offspring".into(),
             ));
         }
-        let largest = self.mu + self.lambda - 1 + self.max_archive();
+        let largest = (self.mu.saturating_add(self.lambda) - 1).saturating_add(self.max_archive());
         if self.k == 0 {
             return Err(bad("k", "k = 0: novelty needs at least one neighbour".into()));
         }
@@ -538,6 +564,7 @@ pub fn run_observed(
     let start = Instant::now();
     let d = env.bd_dim();
     let cfg = cfg.check(d)?;
+    cfg.check_memory(env)?;
     let p = Controller::new(env.obs_dim(), env.act_dim()).n_params();
     let [lo, hi] = cfg.bounds;
     let (mu, lambda, k, agg) = (cfg.mu, cfg.lambda, cfg.k, cfg.novelty_aggregation);
