@@ -54,7 +54,10 @@ fn main() -> anyhow::Result<()> {
     let cells: usize = a[1].parse()?;
     let evals: usize = a[2].parse()?;
     let seeds: Vec<u64> = a[3].split(',').map(|s| s.parse()).collect::<Result<_, _>>()?;
-    let mut out = std::fs::OpenOptions::new().create(true).append(true).open(&a[4])?;
+    let mut out = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&a[4])?;
     let marks = [50, 100, 200, 500, 1000, 2000, 5000, 10_000];
     println!(
         "method,seed,{}",
@@ -71,7 +74,11 @@ fn main() -> anyhow::Result<()> {
             writeln!(out, "{line}")?;
             println!(
                 "{method},{seed},{}  ({:.1}s)",
-                marks.iter().map(|&m| format!("{:.2}", curve.at(m))).collect::<Vec<_>>().join(","),
+                marks
+                    .iter()
+                    .map(|&m| format!("{:.2}", curve.at(m)))
+                    .collect::<Vec<_>>()
+                    .join(","),
                 t.elapsed().as_secs_f64()
             );
         }

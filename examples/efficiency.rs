@@ -86,7 +86,9 @@ impl Default for Opts {
 fn parse() -> anyhow::Result<Opts> {
     let mut o = Opts::default();
     for a in std::env::args().skip(1) {
-        let (k, v) = a.split_once('=').ok_or_else(|| anyhow::anyhow!("'{a}': need key=value"))?;
+        let (k, v) = a
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("'{a}': need key=value"))?;
         let b = |v: &str| v == "1" || v == "true";
         match k {
             "env" => o.env = v.into(),
@@ -128,7 +130,11 @@ fn add_transitions(data: &mut mbns::data::Transitions, tr: &Trajectories, histor
         let (s, ac, len) = (tr.states_of(i), tr.actions_of(i), tr.lengths[i]);
         // An episode that ended early ends on a refused move: its last transition shows the
         // termination rule (the state kept), not the dynamics, which the model should learn.
-        let keep = if drop_end && len < tr.horizon { len - 1 } else { len };
+        let keep = if drop_end && len < tr.horizon {
+            len - 1
+        } else {
+            len
+        };
         for t in 0..keep {
             data.obs.extend_from_slice(&s[t * o..(t + 1) * o]);
             data.act.extend_from_slice(&ac[t * a..(t + 1) * a]);
@@ -168,7 +174,11 @@ impl HistEval<'_> {
         let (o, a, h, d) = (env.obs_dim(), env.act_dim(), env.horizon(), env.bd_dim());
         let ctrl = Controller::new(o, a);
         let n = params.len() / ctrl.n_params();
-        let mode = if member.is_some() { Propagation::Tsinf } else { Propagation::Mean };
+        let mode = if member.is_some() {
+            Propagation::Tsinf
+        } else {
+            Propagation::Mean
+        };
         let mut prop = Propagator::new(self.model, n, mode);
         if let Some(m) = member {
             prop.set_assignment(&vec![m; n]);
@@ -321,7 +331,14 @@ fn main() -> anyhow::Result<()> {
     while n_real < o.budget {
         let t0 = std::time::Instant::now();
         let warm = if o.warm { model.as_ref() } else { None };
-        let m = train(&data, env.name(), &tcfg, derive_seed(derive_seed(o.seed, 2), it), warm, &mut |_| {})?;
+        let m = train(
+            &data,
+            env.name(),
+            &tcfg,
+            derive_seed(derive_seed(o.seed, 2), it),
+            warm,
+            &mut |_| {},
+        )?;
         t_train += t0.elapsed().as_secs_f64();
         let t1 = std::time::Instant::now();
         let mut ev = HistEval {
@@ -340,7 +357,13 @@ fn main() -> anyhow::Result<()> {
             generations: o.gens,
             ..NsConfig::default()
         };
-        let res = mbns::ns::run(env, &mut ev, &ns, derive_seed(derive_seed(o.seed, 3), it), &mut |_| {})?;
+        let res = mbns::ns::run(
+            env,
+            &mut ev,
+            &ns,
+            derive_seed(derive_seed(o.seed, 3), it),
+            &mut |_| {},
+        )?;
         // Candidates: the model archive and the final population.
         let arch = res.archive.trajectories();
         let pop = &res.population.trajectories;
@@ -365,7 +388,10 @@ fn main() -> anyhow::Result<()> {
                     for j in 0..m.members() as u32 {
                         mem.extend(ev.descriptors(&cand_p, Some(j)));
                     }
-                    member_spread(&mem, m.members(), nc, d).iter().map(|&s| s <= o.max_spread).collect()
+                    member_spread(&mem, m.members(), nc, d)
+                        .iter()
+                        .map(|&s| s <= o.max_spread)
+                        .collect()
                 } else {
                     vec![true; nc]
                 };
@@ -388,7 +414,13 @@ fn main() -> anyhow::Result<()> {
         let err: f64 = pred
             .chunks_exact(d)
             .zip(real.bd.chunks_exact(d))
-            .map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt())
+            .map(|(a, b)| {
+                a.iter()
+                    .zip(b)
+                    .map(|(x, y)| (x - y) * (x - y))
+                    .sum::<f64>()
+                    .sqrt()
+            })
             .sum::<f64>()
             / real.n as f64;
         add_transitions(&mut data, &real, o.history, o.drop_end);
@@ -416,14 +448,23 @@ fn main() -> anyhow::Result<()> {
         for line in std::fs::read_to_string(path)?.lines() {
             let v: serde_json::Value = serde_json::from_str(line)?;
             if v["env"] == o.env.as_str() && v["cells"] == o.cells && v["seed"] == o.seed {
-                curves.push((v["method"].as_str().unwrap_or("?").to_string(), serde_json::from_value::<CoverageCurve>(v["curve"].clone())?));
+                curves.push((
+                    v["method"].as_str().unwrap_or("?").to_string(),
+                    serde_json::from_value::<CoverageCurve>(v["curve"].clone())?,
+                ));
             }
         }
         let refs: Vec<&CoverageCurve> = curves.iter().map(|(_, c)| c).collect();
         let r = efficiency_ratio(cells, n_real, &refs);
         let per: Vec<String> = curves
             .iter()
-            .map(|(m, c)| format!("{m}:{}", c.first_reaching_cells(cells).map_or(format!(">{}", c.evaluations), |n| n.to_string())))
+            .map(|(m, c)| {
+                format!(
+                    "{m}:{}",
+                    c.first_reaching_cells(cells)
+                        .map_or(format!(">{}", c.evaluations), |n| n.to_string())
+                )
+            })
             .collect();
         out["ratio"] = serde_json::json!(r.ratio);
         out["lower_bound"] = serde_json::json!(r.lower_bound);

@@ -265,6 +265,11 @@ fn split_first_char(s: &str) -> (&str, &str) {
 
 /// numpy's name for a descr (`<i1` → `int8`, `|b1` → `bool`), for messages.
 fn numpy_name(descr: &str) -> String {
+    // A hostile descr can be long: messages show its start.
+    let descr = match descr.char_indices().nth(24) {
+        Some((i, _)) => &descr[..i],
+        None => descr,
+    };
     let body = descr.trim_start_matches(['<', '>', '|', '=']);
     let (c, n) = split_first_char(body);
     let bits = n.parse::<usize>().map(|b| b * 8);
@@ -519,10 +524,10 @@ impl Npz {
             unreadable: BTreeMap::new(),
         };
         if bytes.starts_with(b"\x93NUMPY") {
-            let (arr, dtype) = parse_npy(bytes).map_err(|e| Error::bad_file(path, e))?;
+            let (arr, dtype) = parse_npy(bytes).map_err(|e| bad_file(path, e))?;
             npz.insert("arr_0".to_string(), Ok((arr, dtype)));
         } else if bytes.starts_with(b"PK\x03\x04") || bytes.starts_with(b"PK\x05\x06") {
-            let bad = |msg: String| Error::bad_file(path, msg);
+            let bad = |msg: String| bad_file(path, msg);
             let mut zip = zip::ZipArchive::new(io::Cursor::new(bytes))
                 .map_err(|e| bad(format!("not a valid .npz archive: {}", one_line(&e.to_string()))))?;
             let mut total = 0u64;
@@ -559,7 +564,7 @@ impl Npz {
                 npz.insert(name, parsed);
             }
         } else {
-            return Err(Error::bad_file(path, "neither an .npy nor an .npz file"));
+            return Err(bad_file(path, "neither an .npy nor an .npz file"));
         }
         Ok(npz)
     }
@@ -588,11 +593,11 @@ impl Npz {
     /// The array `name`, or an error naming the file and the array.
     pub fn get(&self, name: &str) -> Result<&Array> {
         if let Some(e) = self.unreadable.get(name) {
-            return Err(Error::bad_file(&self.path, e.clone()));
+            return Err(bad_file(&self.path, e.clone()));
         }
         self.arrays.get(name).ok_or_else(|| {
             let have: Vec<&str> = self.arrays.keys().map(String::as_str).collect();
-            Error::bad_file(
+            bad_file(
                 &self.path,
                 format!("no array '{name}' (has: {})", have.join(", ")),
             )
@@ -611,7 +616,7 @@ impl Npz {
             Data::F64(v) => v.clone(),
             Data::F32(v) => v.iter().map(|&x| f64::from(x)).collect(),
             _ => {
-                return Err(Error::bad_file(
+                return Err(bad_file(
                     &self.path,
                     format!(
                         "array '{name}' has dtype {}, expected float64 or float32",
@@ -627,7 +632,7 @@ impl Npz {
     pub fn floats_nd(&self, name: &str, ndim: usize) -> Result<(Vec<usize>, Vec<f64>)> {
         let (shape, v) = self.floats(name)?;
         if shape.len() != ndim {
-            return Err(Error::bad_file(
+            return Err(bad_file(
                 &self.path,
                 format!("array '{name}' has shape {shape:?}, expected {ndim} dimensions"),
             ));
@@ -644,9 +649,9 @@ impl Npz {
                 .iter()
                 .map(|&x| i64::try_from(x))
                 .collect::<Result<_, _>>()
-                .map_err(|_| Error::bad_file(&self.path, format!("array '{name}': value out of range")))?,
+                .map_err(|_| bad_file(&self.path, format!("array '{name}': value out of range")))?,
             _ => {
-                return Err(Error::bad_file(
+                return Err(bad_file(
                     &self.path,
                     format!(
                         "array '{name}' has dtype {}, expected integers",
@@ -662,12 +667,26 @@ impl Npz {
     pub fn string(&self, name: &str) -> Result<String> {
         match &self.get(name)?.data {
             Data::Str(v) if v.len() == 1 => Ok(v[0].clone()),
-            _ => Err(Error::bad_file(
-                &self.path,
-                format!("array '{name}' is not a string"),
-            )),
+            _ => Err(bad_file(&self.path, format!("array '{name}' is not a string"))),
         }
     }
+}
+
+/// A file error whose message stays one printable line whatever the file holds: names and
+/// dtypes come from the file, so control characters are escaped.
+fn bad_file(path: impl Into<PathBuf>, msg: impl Into<String>) -> Error {
+    let msg: String = msg.into();
+    let clean: String = msg
+        .chars()
+        .flat_map(|c| -> Vec<char> {
+            if c.is_control() {
+                c.escape_debug().collect()
+            } else {
+                vec![c]
+            }
+        })
+        .collect();
+    Error::bad_file(path, clean)
 }
 
 /// The first line of a library's message (some span several).
@@ -690,14 +709,14 @@ pub fn read_params(path: impl AsRef<Path>) -> Result<(usize, usize, Vec<f64>)> {
         [n, p] => (n, p),
         [p] => (1, p),
         _ => {
-            return Err(Error::bad_file(
+            return Err(bad_file(
                 path,
                 format!("parameters have shape {shape:?}, expected (N, P)"),
             ));
         }
     };
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(Error::bad_file(
+        return Err(bad_file(
             path,
             format!(
                 "parameter row {}, column {} is {} (must be finite)",
@@ -715,8 +734,8 @@ pub fn read_params(path: impl AsRef<Path>) -> Result<(usize, usize, Vec<f64>)> {
 /// replaced. Call it before the work that produces the output, so the work is not lost.
 pub fn check_output(path: &Path) -> Result<()> {
     match std::fs::metadata(path) {
-        Ok(m) if m.is_dir() => Err(Error::bad_file(path, "is a directory, not a file")),
-        Ok(m) if !m.is_file() => Err(Error::bad_file(
+        Ok(m) if m.is_dir() => Err(bad_file(path, "is a directory, not a file")),
+        Ok(m) if !m.is_file() => Err(bad_file(
             path,
             "exists and is not a regular file (a device, FIFO or socket): not replaced",
         )),

@@ -673,7 +673,7 @@ fn verify_checkpoint(dir: &Path, identity: &CkptIdentity) -> std::result::Result
     for (name, crc) in &d.files {
         let p = dir.join(name);
         match file_crc(&p) {
-            Ok(c) if &c == crc => {}
+            Ok(c) if c == *crc => {}
             Ok(_) => {
                 return Err(CkptProblem::Damaged(Error::bad_file(
                     &p,

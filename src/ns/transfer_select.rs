@@ -10,7 +10,11 @@
 
 /// Euclidean distance of two descriptors.
 fn dist(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
 }
 
 /// Inserts `x` into the ascending list `best` of at most `k` smallest values.
@@ -114,7 +118,10 @@ pub fn member_spread(members: &[f64], m: usize, n: usize, d: usize) -> Vec<f64> 
         .map(|i| {
             mean.fill(0.0);
             for j in 0..m {
-                for (x, y) in mean.iter_mut().zip(&members[(j * n + i) * d..(j * n + i + 1) * d]) {
+                for (x, y) in mean
+                    .iter_mut()
+                    .zip(&members[(j * n + i) * d..(j * n + i + 1) * d])
+                {
                     *x += y / m as f64;
                 }
             }
