@@ -19,8 +19,8 @@ pub struct BenchArgs {
     #[arg(long)]
     json: bool,
     /// Repeats; the median is reported.
-    #[arg(long, default_value_t = 5)]
-    repeats: usize,
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u16).range(1..))]
+    repeats: u16,
     /// Number format of the model's matmuls (train, rollout): f32 or bf16.
     #[arg(long, default_value = "f32")]
     precision: Precision,
@@ -133,7 +133,7 @@ pub fn median(xs: &[f64]) -> f64 {
 }
 
 pub fn run(a: BenchArgs) -> Result<()> {
-    let repeats = a.repeats.max(1);
+    let repeats = usize::from(a.repeats);
     let lines = match a.what {
         What::Env => bench_env(repeats)?,
         What::Train => bench_train(a.precision)?,

@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::checkpoint::{CkptIdentity, CkptProblem, verify_checkpoint, write_digest};
 use super::config::CheckedRunConfig;
 use super::evaluated::EvalLog;
 use super::metrics::{IterationMetrics, Summary};
@@ -122,16 +123,45 @@ fn ckpt_root(dir: &Path) -> PathBuf {
     dir.join("checkpoints")
 }
 
-fn latest_ckpt(dir: &Path) -> Option<PathBuf> {
-    let rd = std::fs::read_dir(ckpt_root(dir)).ok()?;
-    rd.filter_map(|e| e.ok())
+/// Checkpoint folders of `dir`, newest first.
+fn checkpoints(dir: &Path) -> Vec<PathBuf> {
+    let Ok(rd) = std::fs::read_dir(ckpt_root(dir)) else {
+        return vec![];
+    };
+    let mut all: Vec<(usize, PathBuf)> = rd
+        .filter_map(|e| e.ok())
         .filter_map(|e| {
             let name = e.file_name().into_string().ok()?;
             let k: usize = name.strip_prefix("iter-")?.parse().ok()?;
             Some((k, e.path()))
         })
-        .max_by_key(|(k, _)| *k)
-        .map(|(_, p)| p)
+        .collect();
+    all.sort_by_key(|(k, _)| std::cmp::Reverse(*k));
+    all.into_iter().map(|(_, p)| p).collect()
+}
+
+/// The newest intact checkpoint made with `identity`, falling back to the previous one (kept
+/// until the next is complete) when the newest is damaged, saying so; `None` when there is none.
+fn resume_checkpoint(dir: &Path, identity: &CkptIdentity) -> Result<Option<PathBuf>> {
+    let mut first_problem: Option<Error> = None;
+    for p in checkpoints(dir) {
+        match verify_checkpoint(&p, identity) {
+            Ok(()) => {
+                if let Some(e) = &first_problem {
+                    eprintln!("note: {e}; resuming from the previous checkpoint {}", p.display());
+                }
+                return Ok(Some(p));
+            }
+            Err(CkptProblem::Identity(m)) => return Err(Error::invalid("--resume", m)),
+            Err(CkptProblem::Damaged(e)) => {
+                first_problem.get_or_insert(e);
+            }
+        }
+    }
+    match first_problem {
+        Some(e) => Err(e),
+        None => Ok(None),
+    }
 }
 
 /// JSON of `v`, an error rather than an empty file if it cannot be written.
@@ -158,7 +188,13 @@ pub(crate) fn read_metrics(path: &Path) -> Result<Vec<IterationMetrics>> {
         .collect()
 }
 
-fn save_checkpoint(dir: &Path, core: &mut Core, method: &dyn Method, name: &str) -> Result<()> {
+fn save_checkpoint(
+    dir: &Path,
+    core: &mut Core,
+    method: &dyn Method,
+    name: &str,
+    identity: &CkptIdentity,
+) -> Result<()> {
     let root = ckpt_root(dir);
     std::fs::create_dir_all(&root).map_err(|e| Error::io(&root, e))?;
     // The log first: a checkpoint never refers to rows that are not on disk.
@@ -179,15 +215,19 @@ fn save_checkpoint(dir: &Path, core: &mut Core, method: &dyn Method, name: &str)
     };
     let sp = t.join("state.json");
     std::fs::write(&sp, to_json(&sp, &cs)?).map_err(|e| Error::io(&sp, e))?;
+    write_digest(t, identity)?;
     let dst = root.join(format!("iter-{:04}", core.done));
     if dst.exists() {
         std::fs::remove_dir_all(&dst).map_err(|e| Error::io(&dst, e))?;
     }
     let kept = tmp.keep();
     std::fs::rename(&kept, &dst).map_err(|e| Error::io(&dst, e))?;
-    // Older checkpoints are superseded.
-    for k in 0..core.done {
-        let _ = std::fs::remove_dir_all(root.join(format!("iter-{k:04}")));
+    // Older checkpoints are superseded; the newest older one is kept, for `--resume` to fall
+    // back on should this one be damaged.
+    let mut older = checkpoints(dir).into_iter().skip(1);
+    older.next();
+    for p in older {
+        let _ = std::fs::remove_dir_all(p);
     }
     Ok(())
 }
@@ -224,7 +264,12 @@ pub fn run(
     };
     let p = Controller::new(env.obs_dim(), env.act_dim()).n_params();
     let name = c.loop_.method.name();
-    let latest = if resume { latest_ckpt(dir) } else { None };
+    let identity = CkptIdentity::of(c, env);
+    let latest = if resume {
+        resume_checkpoint(dir, &identity)?
+    } else {
+        None
+    };
     let (mut core, mut method) = match latest {
         Some(ck) => {
             let sp = ck.join("state.json");
@@ -271,7 +316,7 @@ pub fn run(
         core.metrics.push(m);
         core.done += 1;
         if core.done.is_multiple_of(every) || !ctx.continues(core.done, core.real_evaluations) {
-            save_checkpoint(dir, &mut core, method.as_ref(), name)?;
+            save_checkpoint(dir, &mut core, method.as_ref(), name, &identity)?;
         }
     }
     write_outputs(&ctx, dir, &core, method.as_ref())

@@ -8,6 +8,7 @@
 //! - [`evaluated`]: the log of every real evaluation; [`metrics`]: what a run reports;
 //! - [`sweep`], [`report`]: grids of runs and their tables.
 
+pub(crate) mod checkpoint;
 pub mod config;
 pub mod engine;
 pub mod evaluated;
