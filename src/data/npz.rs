@@ -316,7 +316,10 @@ fn parse_descr(descr: &str) -> Result<Dtype, String> {
 
 /// Splits an `.npy` image into (dtype, shape, fortran order, data bytes), checking the magic,
 /// the header and that the data holds exactly what the header declares.
-fn parse_header(bytes: &[u8]) -> Result<(Dtype, Vec<usize>, bool, &[u8]), String> {
+/// An npy header: dtype, shape, Fortran order, and the data bytes after it.
+type Header<'a> = (Dtype, Vec<usize>, bool, &'a [u8]);
+
+fn parse_header(bytes: &[u8]) -> Result<Header<'_>, String> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err("not an .npy array (bad magic)".into());
     }
