@@ -7,6 +7,9 @@ use std::process::{Command, Output};
 
 use mbns::data::npz::{Array, Npz, write_npz};
 
+mod common;
+use common::{mbns, ok, s};
+
 fn mbns_env(args: &[&str], env: &[(&str, &str)]) -> Output {
     let mut c = Command::new(env!("CARGO_BIN_EXE_mbns"));
     c.args(args);
@@ -14,18 +17,6 @@ fn mbns_env(args: &[&str], env: &[(&str, &str)]) -> Output {
         c.env(k, v);
     }
     c.output().expect("runs mbns")
-}
-
-fn mbns(args: &[&str]) -> Output {
-    mbns_env(args, &[])
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn ok(o: &Output) {
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 /// Exit 2, one line naming `needle`, no panic.
