@@ -42,6 +42,7 @@ fn iteration() -> (Vec<f64>, Vec<usize>, CoverageCurve) {
         add: 4,
         k: 3,
         mutation: Mutation::default(),
+        anchor: false,
     };
     let p = boot.n_params;
     let im = imagine(&mut ev, p, 2, &boot.params, &boot.bd, &icfg, 9).unwrap();

@@ -8,6 +8,7 @@ mod lock;
 mod pipeline;
 mod plot;
 mod progress;
+mod ratio;
 mod sweep;
 
 use std::path::PathBuf;
@@ -52,6 +53,8 @@ enum Cmd {
     Plot(plot::PlotArgs),
     /// Measure speed; prints a table, or one JSON object per line with --json.
     Bench(bench::BenchArgs),
+    /// Real evaluations saved: each run's real coverage against baseline runs of its seed.
+    Ratio(ratio::RatioArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -223,6 +226,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Report(a) => sweep::report(a, cli.quiet),
         Cmd::Plot(a) => plot::plot(a, cli.quiet),
         Cmd::Bench(a) => bench::run(a),
+        Cmd::Ratio(a) => ratio::ratio(a),
     }
 }
 

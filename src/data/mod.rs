@@ -48,13 +48,27 @@ impl Transitions {
     /// Appends every transition of every trajectory in `tr`, including the one into the terminal
     /// state; episodes are numbered after those already held.
     pub fn extend_from(&mut self, tr: &Trajectories) {
+        self.extend_with(tr, false);
+    }
+
+    /// [`Transitions::extend_from`]; with `drop_early_end`, without the last transition of each
+    /// episode that ended before the horizon (for environments whose early ends are refused moves,
+    /// see [`Env::early_end_is_refusal`](crate::env::Env::early_end_is_refusal)). An episode left
+    /// empty is skipped.
+    pub fn extend_with(&mut self, tr: &Trajectories, drop_early_end: bool) {
         assert_eq!((tr.obs_dim, tr.act_dim), (self.obs_dim, self.act_dim));
         let (o, a) = (self.obs_dim, self.act_dim);
         for i in 0..tr.n {
             let ep = self.lengths.len() as u64;
-            let len = tr.lengths[i];
+            let mut len = tr.lengths[i];
             let s = tr.states_of(i);
             let ac = tr.actions_of(i);
+            if drop_early_end && len > 0 && len < tr.horizon {
+                len -= 1;
+                if len == 0 {
+                    continue;
+                }
+            }
             for t in 0..len {
                 self.obs.extend_from_slice(&s[t * o..(t + 1) * o]);
                 self.act.extend_from_slice(&ac[t * a..(t + 1) * a]);
@@ -261,5 +275,44 @@ impl TestTrajectories {
             states,
             steps,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn early_ends_are_dropped_and_nothing_else() {
+        let arm = crate::env::make("redundant_arm").unwrap();
+        let init = crate::init::make("random-policies", &crate::init::InitParams::default()).unwrap();
+        let tr = init.gather(arm.as_ref(), 30, 4).unwrap();
+        let h = tr.horizon;
+        let early = tr.lengths.iter().filter(|&&l| l < h).count();
+        assert!(early > 1, "{early} of {} ended early", tr.n);
+        let (o, a) = (tr.obs_dim, tr.act_dim);
+        let mut all = Transitions::new(o, a);
+        all.extend_from(&tr);
+        let mut kept = Transitions::new(o, a);
+        kept.extend_with(&tr, true);
+        assert_eq!(all.len() - kept.len(), early, "one transition per early end");
+        let mut at = 0;
+        for (i, &l) in kept.lengths.iter().enumerate() {
+            let l = l as usize;
+            assert_eq!(l, if tr.lengths[i] < h { tr.lengths[i] - 1 } else { h });
+            assert_eq!(kept.obs[at * o..(at + l) * o], tr.states_of(i)[..l * o]);
+            assert_eq!(
+                kept.next_obs[at * o..(at + l) * o],
+                tr.states_of(i)[o..(l + 1) * o]
+            );
+            at += l;
+        }
+        // Full-horizon episodes keep every transition.
+        let full = tr.lengths.iter().filter(|&&l| l == h).count();
+        let kept_full: usize = (0..tr.n)
+            .filter(|&i| tr.lengths[i] == h)
+            .map(|i| kept.lengths[i] as usize)
+            .sum();
+        assert_eq!(kept_full, full * h);
     }
 }

@@ -77,6 +77,27 @@ pub enum Transfer {
     Archive,
     /// The `n_transfer` most novel members of the model archive.
     MostNovel,
+    /// `n_transfer` candidates picked one at a time, each the most novel against every real
+    /// evaluation so far plus the earlier picks (DA-QD's choice, aimed at the real gaps).
+    Greedy,
+    /// `n_transfer` candidates, one per cell of the real coverage grid that no real evaluation
+    /// reached yet, surest cells first (see [`EmptyCells`](super::transfer::EmptyCells)).
+    EmptyCells,
+}
+
+/// Where each search on the model starts and what its novelty is measured against
+/// (`loop.search`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Search {
+    /// The study's: Novelty Search on the model from uniform genomes, its own archive.
+    #[default]
+    Ns,
+    /// DA-QD's imagination: the population starts as the real controllers (the most novel of
+    /// them), novelty is scored against every real descriptor plus what was imagined, and the
+    /// `loop.imagine_add` most novel offspring of each generation become transfer candidates.
+    /// Uses `ns.mu`, `ns.lambda`, `ns.generations`, `ns.k` and `ns.mutation`.
+    Imagine,
 }
 
 /// How a run spends its real evaluations (`loop.method`); every method runs on the same engine
@@ -123,8 +144,22 @@ pub struct LoopSection {
     pub iterations: usize,
     /// Which individuals to evaluate for real after each search.
     pub transfer: Transfer,
-    /// How many for `most-novel`.
+    /// How many for `most-novel` and `greedy`.
     pub n_transfer: usize,
+    /// Nearest neighbours in `greedy`'s novelty.
+    pub transfer_k: usize,
+    /// How each search on the model starts: `ns` (the study's) or `imagine`.
+    pub search: Search,
+    /// Offspring of each generation of an `imagine` search that become candidates.
+    pub imagine_add: usize,
+    /// `imagine` only: correct each predicted descriptor by the model's error on the real
+    /// controller its lineage started from (`model(child) + real(ancestor) − model(ancestor)`).
+    pub anchor: bool,
+    /// Leave out of the training data the last transition of an episode that ended on a refused
+    /// move before the horizon (the arm's early ends; ball in cup's are catches and stay): it
+    /// shows the termination rule, which the search applies itself (`model_termination`), not
+    /// the dynamics.
+    pub drop_refused_end: bool,
     /// Retrain every this many iterations (1: after every iteration).
     pub retrain_every: usize,
     /// Warm-start retraining from the current weights instead of from scratch.
@@ -152,6 +187,11 @@ impl Default for LoopSection {
             iterations: 0,
             transfer: Transfer::Archive,
             n_transfer: 50,
+            transfer_k: 1,
+            search: Search::Ns,
+            imagine_add: 10,
+            anchor: false,
+            drop_refused_end: false,
             retrain_every: 1,
             warm_start: false,
             real_budget: None,
@@ -291,10 +331,26 @@ impl RunConfig {
         if l.retrain_every == 0 {
             return Err(Error::invalid("loop.retrain_every", "must be at least 1"));
         }
-        if l.transfer == Transfer::MostNovel && l.n_transfer == 0 {
+        if matches!(
+            l.transfer,
+            Transfer::MostNovel | Transfer::Greedy | Transfer::EmptyCells
+        ) && l.n_transfer == 0
+        {
             return Err(Error::invalid(
                 "loop.n_transfer",
-                "must be at least 1 with transfer = \"most-novel\"",
+                "must be at least 1 with transfer = \"most-novel\", \"greedy\" or \"empty-cells\"",
+            ));
+        }
+        if l.transfer_k == 0 {
+            return Err(Error::invalid("loop.transfer_k", "must be at least 1"));
+        }
+        if l.search == Search::Imagine && l.imagine_add == 0 {
+            return Err(Error::invalid("loop.imagine_add", "must be at least 1"));
+        }
+        if l.anchor && l.search != Search::Imagine {
+            return Err(Error::invalid(
+                "loop.anchor",
+                "needs search = \"imagine\" (a lineage needs a real ancestor)",
             ));
         }
         if l.batch == 0 {

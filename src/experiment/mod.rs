@@ -10,6 +10,7 @@
 
 pub(crate) mod checkpoint;
 pub mod config;
+pub mod efficiency;
 pub mod engine;
 pub mod evaluated;
 pub mod methods;

@@ -6,6 +6,11 @@
 //!
 //! Offspring of real controllers stay near the trajectories the model was trained on, where its
 //! predictions hold; a search from uniform genomes wanders where the model has seen nothing.
+//!
+//! With [`ImagineConfig::anchor`], every prediction is corrected by its real ancestor's error: an
+//! offspring's descriptor is `model(child) + (real(ancestor) - model(ancestor))`, the ancestor being
+//! the real controller its lineage started from. The model's error is much alike for neighbouring
+//! controllers, so the difference of two predictions is more accurate than either.
 
 use super::emitter::{Emitter, Mutation};
 use super::novelty::novelty;
@@ -30,6 +35,8 @@ pub struct ImagineConfig {
     pub k: usize,
     /// Mutation operator.
     pub mutation: Mutation,
+    /// Correct each prediction by the model's error on the real ancestor of its lineage.
+    pub anchor: bool,
 }
 
 impl Default for ImagineConfig {
@@ -41,15 +48,20 @@ impl Default for ImagineConfig {
             add: 10,
             k: 15,
             mutation: Mutation::default(),
+            anchor: false,
         }
     }
 }
 
-/// The imagined archive: controllers (`n × P`) and their descriptors on the evaluator.
+/// The imagined archive: controllers (`n × P`) and their descriptors on the evaluator
+/// (anchored, if asked), with the novelty each had when it joined and the real controller its
+/// lineage started from (`None` for lineages started from uniform genomes).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Imagined {
     pub params: Vec<f64>,
     pub bd: Vec<f64>,
+    pub novelty: Vec<f64>,
+    pub ancestor: Vec<Option<usize>>,
 }
 
 /// Indices of the `n` largest values (ties: lowest index first).
@@ -81,16 +93,25 @@ pub fn imagine(
     seed: u64,
 ) -> Result<Imagined> {
     let nr = real_params.len() / p.max(1);
-    let (mut pop_p, mut pop_bd) = if nr == 0 {
+    // Per population member: its lineage's real ancestor and the correction added to predictions.
+    let (mut pop_p, mut pop_bd, mut pop_anc, mut pop_off) = if nr == 0 {
         let mut g = rng(derive_seed(seed, 7));
         let gp: Vec<f64> = (0..cfg.mu * p)
             .map(|_| g.random_range(PARAM_BOUNDS[0]..=PARAM_BOUNDS[1]))
             .collect();
         let bd = evaluator.evaluate(&gp)?.trajectories.bd;
-        (gp, bd)
+        (gp, bd, vec![None; cfg.mu], vec![0.0; cfg.mu * d])
     } else {
         let best = top(&novelty(&[], real_bd, d, cfg.k), cfg.mu);
-        (rows(real_params, p, &best), rows(real_bd, d, &best))
+        let (bp, bb) = (rows(real_params, p, &best), rows(real_bd, d, &best));
+        let off = if cfg.anchor {
+            let pred = evaluator.evaluate(&bp)?.trajectories.bd;
+            bb.iter().zip(&pred).map(|(r, m)| r - m).collect()
+        } else {
+            vec![0.0; best.len() * d]
+        };
+        let anc = best.iter().map(|&i| Some(i)).collect();
+        (bp, bb, anc, off)
     };
     let emitter = Emitter {
         mutation: cfg.mutation,
@@ -99,10 +120,22 @@ pub fn imagine(
     let mut out = Imagined {
         params: vec![],
         bd: vec![],
+        novelty: vec![],
+        ancestor: vec![],
     };
     for g in 1..=cfg.generations {
-        let (off, _) = emitter.ask(&pop_p, p, cfg.lambda, derive_seed(seed, 8), g as u64);
-        let off_bd = evaluator.evaluate(&off)?.trajectories.bd;
+        let (off, parent) = emitter.ask(&pop_p, p, cfg.lambda, derive_seed(seed, 8), g as u64);
+        let mut off_bd = evaluator.evaluate(&off)?.trajectories.bd;
+        let off_anc: Vec<Option<usize>> = parent.iter().map(|&j| pop_anc[j]).collect();
+        let off_off: Vec<f64> = parent
+            .iter()
+            .flat_map(|&j| pop_off[j * d..(j + 1) * d].iter().copied())
+            .collect();
+        if cfg.anchor {
+            for (x, o) in off_bd.iter_mut().zip(&off_off) {
+                *x += o;
+            }
+        }
         let mut reference = real_bd.to_vec();
         reference.extend_from_slice(&out.bd);
         let mu = pop_p.len() / p;
@@ -112,6 +145,8 @@ pub fn imagine(
         let added = top(&nov[mu..], cfg.add);
         out.params.extend(rows(&off, p, &added));
         out.bd.extend(rows(&off_bd, d, &added));
+        out.novelty.extend(added.iter().map(|&i| nov[mu + i]));
+        out.ancestor.extend(added.iter().map(|&i| off_anc[i]));
         let surv = top(&nov, cfg.mu);
         let pick = |src_pop: &[f64], src_off: &[f64], w: usize| -> Vec<f64> {
             surv.iter()
@@ -121,9 +156,18 @@ pub fn imagine(
                 })
                 .collect()
         };
-        let (np, nb) = (pick(&pop_p, &off, p), pick(&pop_bd, &off_bd, d));
+        let (np, nb, no) = (
+            pick(&pop_p, &off, p),
+            pick(&pop_bd, &off_bd, d),
+            pick(&pop_off, &off_off, d),
+        );
+        pop_anc = surv
+            .iter()
+            .map(|&j| if j < mu { pop_anc[j] } else { off_anc[j - mu] })
+            .collect();
         pop_p = np;
         pop_bd = nb;
+        pop_off = no;
     }
     Ok(out)
 }
@@ -137,6 +181,26 @@ mod tests {
     /// A stand-in model: the descriptor is the first two parameters squashed into `[0, 1]`.
     struct Squash {
         p: usize,
+    }
+
+    /// A model whose error is a constant shift of every descriptor.
+    struct Shifted {
+        p: usize,
+        shift: [f64; 2],
+    }
+
+    impl Evaluator for Shifted {
+        fn evaluate(&mut self, params: &[f64]) -> Result<Evaluation> {
+            let mut e = Squash { p: self.p }.evaluate(params)?;
+            for b in e.trajectories.bd.chunks_exact_mut(2) {
+                b[0] += self.shift[0];
+                b[1] += self.shift[1];
+            }
+            Ok(e)
+        }
+        fn name(&self) -> &str {
+            "shifted"
+        }
     }
 
     impl Evaluator for Squash {
@@ -184,6 +248,7 @@ mod tests {
             add: 3,
             k: 3,
             mutation: Mutation::default(),
+            anchor: false,
         };
         let a = imagine(&mut Squash { p }, p, 2, &real_p, &real_bd, &cfg, 7).unwrap();
         let b = imagine(&mut Squash { p }, p, 2, &real_p, &real_bd, &cfg, 7).unwrap();
@@ -215,6 +280,40 @@ mod tests {
     }
 
     #[test]
+    fn anchoring_removes_an_error_shared_by_neighbours() {
+        let p = 4;
+        let real_p: Vec<f64> = (0..10)
+            .flat_map(|i| [0.3 * i as f64 - 1.5, 0.2 * i as f64, 0.0, 1.0])
+            .collect();
+        let real_bd = Squash { p }.evaluate(&real_p).unwrap().trajectories.bd;
+        let mut cfg = ImagineConfig {
+            mu: 4,
+            lambda: 8,
+            generations: 5,
+            add: 2,
+            k: 2,
+            mutation: Mutation::default(),
+            anchor: true,
+        };
+        let shift = [0.07, -0.04];
+        let truth = |im: &Imagined| Squash { p }.evaluate(&im.params).unwrap().trajectories.bd;
+        let max_err = |im: &Imagined| {
+            im.bd
+                .iter()
+                .zip(truth(im))
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max)
+        };
+        let a = imagine(&mut Shifted { p, shift }, p, 2, &real_p, &real_bd, &cfg, 3).unwrap();
+        assert!(max_err(&a) < 1e-12, "anchored: {}", max_err(&a));
+        assert_eq!(a.novelty.len(), 10);
+        assert!(a.ancestor.iter().all(|x| x.is_some_and(|i| i < 10)));
+        cfg.anchor = false;
+        let b = imagine(&mut Shifted { p, shift }, p, 2, &real_p, &real_bd, &cfg, 3).unwrap();
+        assert!((max_err(&b) - 0.07).abs() < 1e-12, "unanchored: {}", max_err(&b));
+    }
+
+    #[test]
     fn without_real_controllers_the_population_is_uniform() {
         let p = 3;
         let cfg = ImagineConfig {
@@ -224,6 +323,7 @@ mod tests {
             add: 2,
             k: 2,
             mutation: Mutation::default(),
+            anchor: false,
         };
         let a = imagine(&mut Squash { p }, p, 2, &[], &[], &cfg, 1).unwrap();
         assert_eq!(a.bd.len(), 2 * 2 * 2);

@@ -326,6 +326,22 @@ impl CoverageGrid {
         }
     }
 
+    /// Whether cell `c` holds a descriptor.
+    pub fn is_filled(&self, c: usize) -> bool {
+        self.filled[c]
+    }
+
+    /// The centre of cell `c` (as numbered by [`CoverageGrid::cell`]).
+    pub fn centre(&self, mut c: usize) -> Vec<f64> {
+        let mut x = vec![0.0; self.bounds.len()];
+        for (xi, [lo, hi]) in x.iter_mut().zip(&self.bounds).rev() {
+            let j = c % self.cells;
+            c /= self.cells;
+            *xi = lo + (j as f64 + 0.5) * (hi - lo) / self.cells as f64;
+        }
+        x
+    }
+
     /// Fraction of cells holding at least one descriptor.
     pub fn coverage(&self) -> f64 {
         self.count as f64 / self.filled.len() as f64

@@ -12,11 +12,13 @@ use crate::data::{TestTrajectories, Transitions, read_transitions, transition_ar
 use crate::env::Env;
 use crate::eval::{ModelClosedLoop, prediction_errors};
 use crate::experiment::config::CheckedRunConfig;
+use crate::experiment::config::Search;
 use crate::experiment::engine::{Core, Ctx, Method, RunProgress, to_json};
 use crate::experiment::metrics::{HorizonSummary, IterationMetrics, bd_distances, quartiles, summaries};
 use crate::experiment::test_set::TestSet;
-use crate::experiment::transfer::TransferRule;
+use crate::experiment::transfer::{Candidates, TransferRule};
 use crate::model::{EnsembleModel, ModelEvaluator, train};
+use crate::ns::imagine::{ImagineConfig, imagine};
 use crate::ns::traj::{append_rows, empty_like};
 use crate::ns::{Aggregation, CoverageGrid, NsResult};
 use crate::policy::{EnvEvaluator, Evaluator, Trajectories};
@@ -94,7 +96,7 @@ pub(crate) fn bootstrap(
     core.spend(&tr, -1);
     progress.gathered(&tr);
     let mut data = Transitions::new(ctx.env.obs_dim(), ctx.env.act_dim());
-    data.extend_from(&tr);
+    data.extend_with(&tr, c.loop_.drop_refused_end && ctx.env.early_end_is_refusal());
     let (model, info, curve) = train_model(ctx.cfg, ctx.env, &data, 0, None, progress)?;
     Ok((tr, data, model, info, curve))
 }
@@ -125,6 +127,37 @@ fn test_metrics(
     Ok((quartiles(&err), pe))
 }
 
+/// An `imagine` search on the model from every real controller evaluated so far (episodes that
+/// were no controller are left out): its candidates as trajectories holding parameters and
+/// predicted descriptors only, and the novelty each had when it joined.
+fn imagined(ctx: &Ctx, core: &Core, ev: &mut ModelEvaluator, k: usize) -> Result<(Trajectories, Vec<f64>)> {
+    let (c, env) = (&ctx.cfg.cfg, ctx.env);
+    let p = crate::policy::Controller::new(env.obs_dim(), env.act_dim()).n_params();
+    let d = env.bd_dim();
+    let (mut rp, mut rb) = (vec![], vec![]);
+    for (g, b) in core.log.params.chunks_exact(p).zip(core.log.bd.chunks_exact(d)) {
+        if g.iter().all(|x| x.is_finite()) {
+            rp.extend_from_slice(g);
+            rb.extend_from_slice(b);
+        }
+    }
+    let icfg = ImagineConfig {
+        mu: c.ns.mu,
+        lambda: c.ns.lambda,
+        generations: c.ns.generations,
+        add: c.loop_.imagine_add,
+        k: c.ns.k,
+        mutation: c.ns.mutation,
+        anchor: c.loop_.anchor,
+    };
+    let im = imagine(ev, p, d, &rp, &rb, &icfg, Stream::Search(k as u64).seed(c.seed))?;
+    let n = im.novelty.len();
+    let mut tr = Trajectories::empty(env, n, p);
+    tr.params = im.params;
+    tr.bd = im.bd;
+    Ok((tr, im.novelty))
+}
+
 impl ModelMethod {
     /// The bootstrap: the initializer's data and the first model.
     pub fn start(ctx: &Ctx, core: &mut Core, progress: &mut dyn RunProgress) -> Result<Self> {
@@ -137,7 +170,7 @@ impl ModelMethod {
             real_iteration: vec![],
             model_archive: None,
             pending_train: info,
-            rule: ctx.cfg.cfg.loop_.transfer.rule(ctx.cfg),
+            rule: ctx.cfg.cfg.loop_.transfer.rule(ctx.cfg, ctx.env.bd_bounds()),
             transfers: TransferLog::default(),
             training: vec![TrainingLog {
                 iteration: 0,
@@ -164,7 +197,7 @@ impl ModelMethod {
             real_iteration,
             model_archive,
             pending_train: (ms.pending_epochs, ms.pending_holdout_loss, ms.pending_seconds),
-            rule: ctx.cfg.cfg.loop_.transfer.rule(ctx.cfg),
+            rule: ctx.cfg.cfg.loop_.transfer.rule(ctx.cfg, ctx.env.bd_bounds()),
             transfers: TransferLog::read(&dir.join("transfers.npz"), ctx.env.bd_dim())?,
             training: read_training(&dir.join("training.jsonl"))?,
         })
@@ -198,15 +231,22 @@ impl Method for ModelMethod {
         )?
         .with_termination(c.loop_.model_termination)
         .with_projection(c.loop_.model_projection);
-        let res: NsResult = crate::ns::run(
-            env,
-            &mut ev,
-            &c.ns,
-            Stream::Search(k as u64).seed(c.seed),
-            &mut |r| progress.tick(&format!("gen {} archive {}", r.generation, r.archive_size)),
-        )?;
+        let (archive, novelty) = match c.loop_.search {
+            Search::Ns => {
+                let res: NsResult = crate::ns::run(
+                    env,
+                    &mut ev,
+                    &c.ns,
+                    Stream::Search(k as u64).seed(c.seed),
+                    &mut |r| progress.tick(&format!("gen {} archive {}", r.generation, r.archive_size)),
+                )?;
+                let nov = res.archive.novelty()[..res.archive.len()].to_vec();
+                (res.archive.trajectories().clone(), nov)
+            }
+            Search::Imagine => imagined(ctx, core, &mut ev, k)?,
+        };
         let search_seconds = t0.elapsed().as_secs_f64();
-        let archive = res.archive.trajectories();
+        let archive = &archive;
 
         // The same model on the fixed test set.
         let t2 = Instant::now();
@@ -217,7 +257,12 @@ impl Method for ModelMethod {
         let test_seconds = t2.elapsed().as_secs_f64();
 
         // Choose who goes to the real environment.
-        let rows = self.rule.select(&res, core.left(ctx));
+        let cand = Candidates {
+            bd: &archive.bd,
+            bd_dim: env.bd_dim(),
+            novelty: &novelty,
+        };
+        let rows = self.rule.select(&cand, &core.log.bd, core.left(ctx));
         let mut chosen = empty_like(archive);
         append_rows(&mut chosen, archive, &rows);
 
@@ -272,7 +317,8 @@ impl Method for ModelMethod {
         let all: Vec<usize> = (0..real.n).collect();
         append_rows(&mut self.real, &real, &all);
         self.real_iteration.extend(std::iter::repeat_n(k as u64, real.n));
-        self.data.extend_from(&real);
+        self.data
+            .extend_with(&real, c.loop_.drop_refused_end && env.early_end_is_refusal());
         let mut cov = CoverageGrid::new(env.bd_bounds(), grid_cells);
         cov.insert(&self.real.bd);
         let mut mcov = CoverageGrid::new(env.bd_bounds(), grid_cells);
