@@ -1,0 +1,207 @@
+//! The grid: cells, their coordinates, ids and seeds, and each cell's resolved run configuration.
+
+use super::spec::Sweep;
+use crate::experiment::config::{CheckedRunConfig, RunConfig, set_dotted};
+use crate::rng::derive_seed;
+use crate::{Error, Result};
+
+/// One cell of the grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cell {
+    /// Position in the grid order.
+    pub index: usize,
+    /// Folder name under `cells/`.
+    pub id: String,
+    /// Environment name.
+    pub env: String,
+    /// Initializer name.
+    pub init: String,
+    /// Budget: episodes of initial data.
+    pub episodes: usize,
+    /// Repetition, `0..repetitions`.
+    pub repetition: usize,
+    /// The other swept keys with this cell's value, in key order.
+    pub extras: Vec<(String, toml::Value)>,
+    /// The cell's run seed.
+    pub seed: u64,
+}
+
+/// Inline TOML of a value, as used in coordinates and CSV columns (`[200, 200]`, `"mean"`, `3`).
+pub fn value_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        other => {
+            let mut t = toml::Table::new();
+            t.insert("v".into(), other.clone());
+            let s = toml::to_string(&t).unwrap_or_default();
+            s.trim().strip_prefix("v = ").unwrap_or(s.trim()).to_string()
+        }
+    }
+}
+
+fn slug(s: &str) -> String {
+    let mut out = String::new();
+    for ch in s.chars() {
+        if ch.is_ascii_alphanumeric() || ch == '-' || ch == '.' {
+            out.push(ch);
+        } else if !out.ends_with('_') {
+            out.push('_');
+        }
+    }
+    out.trim_matches('_').to_string()
+}
+
+/// FNV-1a, 64 bits: a stable hash of a string (the cell coordinates).
+pub fn fnv1a(s: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in s.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+impl Sweep {
+    pub(super) fn enumerate(&self) -> Vec<Cell> {
+        // Cartesian product of the extras.
+        let mut combos: Vec<Vec<(String, toml::Value)>> = vec![vec![]];
+        for (k, vals) in &self.extras {
+            let mut next = vec![];
+            for c in &combos {
+                for v in vals {
+                    let mut c = c.clone();
+                    c.push((k.clone(), v.clone()));
+                    next.push(c);
+                }
+            }
+            combos = next;
+        }
+        let mut cells = vec![];
+        for env in &self.envs {
+            for init in &self.inits {
+                for &ep in &self.episodes {
+                    for combo in &combos {
+                        for rep in 0..self.repetitions {
+                            let mut coord = format!("env={env};init={init};episodes={ep};rep={rep}");
+                            let mut id = format!("{}-{}-e{ep}", slug(env), slug(init));
+                            for (k, v) in combo {
+                                coord.push_str(&format!(";{k}={}", value_text(v)));
+                                id.push_str(&format!("-{}", slug(&format!("{k}={}", value_text(v)))));
+                            }
+                            id.push_str(&format!("-r{rep}"));
+                            cells.push(Cell {
+                                index: cells.len(),
+                                id,
+                                env: env.clone(),
+                                init: init.clone(),
+                                episodes: ep,
+                                repetition: rep,
+                                extras: combo.clone(),
+                                seed: derive_seed(self.seed, fnv1a(&coord)),
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        cells
+    }
+
+    /// The checked run configuration of a cell (the base with the cell's values and seed).
+    pub fn cell_config(&self, c: &Cell) -> Result<CheckedRunConfig> {
+        let mut t = self.base.clone();
+        let what = || format!("cell {} ({})", c.index, c.id);
+        let mut set =
+            |k: &str, v: toml::Value| set_dotted(&mut t, k, v).map_err(|m| Error::invalid(what(), m));
+        set("env.name", toml::Value::String(c.env.clone()))?;
+        set("init.method", toml::Value::String(c.init.clone()))?;
+        set("init.episodes", toml::Value::Integer(c.episodes as i64))?;
+        for (k, v) in &c.extras {
+            set(k, v.clone())?;
+        }
+        let mut cfg: RunConfig = toml::Value::Table(t)
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::invalid(what(), e.message()))?;
+        cfg.seed = c.seed;
+        cfg.check().map_err(|e| {
+            let m = e.to_string();
+            let key = if m.starts_with("env.name") {
+                "sweep.envs"
+            } else if m.starts_with("init.method") {
+                "sweep.inits"
+            } else if m.starts_with("init.episodes") || m.starts_with("loop.real_budget") {
+                "sweep.episodes"
+            } else {
+                "sweep"
+            };
+            Error::invalid(key, format!("{m} (cell {})", c.id))
+        })
+    }
+
+    /// The swept keys beyond env/init/episodes/repetition, in column order.
+    pub fn extra_keys(&self) -> Vec<String> {
+        self.extras.iter().map(|(k, _)| k.clone()).collect()
+    }
+}
+
+/// The identity of a cell's result: mbns version, environment revision and a CRC-32 of the
+/// cell's resolved configuration.
+pub fn cell_identity(sw: &Sweep, cell: &Cell) -> Result<String> {
+    let cfg = sw.cell_config(cell)?;
+    let env = crate::env::make(&cfg.cfg.env.name)?;
+    Ok(format!(
+        "mbns {}, {} revision {}, config crc32 {:08x}",
+        env!("CARGO_PKG_VERSION"),
+        env.name(),
+        env.revision(),
+        crc32fast::hash(cfg.cfg.to_toml().as_bytes())
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::{BTreeMap, BTreeSet};
+    use std::path::Path;
+
+    use super::*;
+
+    const BASE: &str =
+        "seed = 4\n[sweep]\nenvs = [\"redundant_arm\"]\ninits = [\"random-actions\", \"rarph\"]\n";
+
+    fn sweep(extra: &str) -> Sweep {
+        Sweep::from_toml(&format!("{BASE}{extra}"), Path::new(".")).unwrap()
+    }
+
+    #[test]
+    fn adding_a_value_keeps_the_other_cells_seeds() {
+        let a = sweep("episodes = [5, 10]\nrepetitions = 2\n");
+        let b = sweep("episodes = [5, 10, 15]\nrepetitions = 3\n");
+        assert_eq!(a.cells.len(), 8);
+        assert_eq!(b.cells.len(), 18);
+        let seeds: BTreeMap<&str, u64> = b.cells.iter().map(|c| (c.id.as_str(), c.seed)).collect();
+        for c in &a.cells {
+            assert_eq!(seeds[c.id.as_str()], c.seed, "{}", c.id);
+        }
+        let all: BTreeSet<u64> = b.cells.iter().map(|c| c.seed).collect();
+        assert_eq!(all.len(), b.cells.len(), "distinct seeds");
+        // Order: env, init, episodes, extras, repetition (fastest).
+        assert_eq!(a.cells[1].id, "redundant_arm-random-actions-e5-r1");
+        assert_eq!(a.cells[2].id, "redundant_arm-random-actions-e10-r0");
+    }
+
+    #[test]
+    fn extra_keys_nested_or_quoted_are_the_same() {
+        let q = sweep("\"model.members\" = [2, 3]\n");
+        let n = sweep("model.members = [2, 3]\n");
+        assert_eq!(q.extra_keys(), vec!["model.members".to_string()]);
+        assert_eq!(q.cells, n.cells);
+        assert_eq!(
+            q.cells[1].id,
+            "redundant_arm-random-actions-e10-model.members_3-r0"
+        );
+        let cfg = q.cell_config(&q.cells[1]).unwrap();
+        assert_eq!(cfg.cfg.model.members, 3);
+        assert_eq!(cfg.cfg.seed, q.cells[1].seed);
+        assert_eq!(cfg.cfg.init.method, "random-actions");
+    }
+}

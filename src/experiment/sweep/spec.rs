@@ -1,0 +1,317 @@
+//! The sweep file: `[sweep]` parsed and validated into a [`Sweep`].
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use super::grid::Cell;
+use crate::experiment::config::{RunConfig, apply_set, set_dotted};
+use crate::{Error, Result};
+
+/// Keys of `[sweep]` with a meaning of their own; any other key is a swept config key.
+const OWN_KEYS: [&str; 7] = [
+    "envs",
+    "inits",
+    "episodes",
+    "repetitions",
+    "full_loop",
+    "bins",
+    "test",
+];
+
+/// Keys of `[sweep.test]` that are options; any other key names an environment's file.
+const TEST_KEYS: [&str; 3] = ["n", "generations", "seed"];
+
+/// How the shared test trajectories are made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TestSpec {
+    /// Trajectories per environment, chosen spread over descriptor space from the NS archive.
+    pub n: usize,
+    /// NS generations on the real environment (default: the base config's `ns.generations`).
+    pub generations: usize,
+    /// Seed of the NS run (default: the base seed); the environment's name is mixed in.
+    pub seed: u64,
+    /// User files per environment (rollout or study layout), instead of NS.
+    pub files: BTreeMap<String, PathBuf>,
+}
+
+/// A parsed, validated sweep.
+#[derive(Debug, Clone)]
+pub struct Sweep {
+    /// The run configuration without `[sweep]`.
+    pub base: toml::Table,
+    /// The base seed (`seed` of the base).
+    pub seed: u64,
+    /// `sweep.envs` (default: the base's `env.name`).
+    pub envs: Vec<String>,
+    /// `sweep.inits` (default: the base's `init.method`).
+    pub inits: Vec<String>,
+    /// `sweep.episodes`, the budgets (default: the base's `init.episodes`).
+    pub episodes: Vec<usize>,
+    /// `sweep.repetitions` (default 1).
+    pub repetitions: usize,
+    /// Other swept keys (dotted paths) and their values, in key order.
+    pub extras: Vec<(String, Vec<toml::Value>)>,
+    /// Run the whole model-based NS loop in each cell.
+    pub full_loop: bool,
+    /// Histogram bins of the data summaries stored per cell.
+    pub bins: usize,
+    pub test: TestSpec,
+    /// Every cell, in index order.
+    pub cells: Vec<Cell>,
+}
+
+/// Flattens nested tables of `[sweep]` (an unquoted `model.hidden = ...`) into dotted keys.
+fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
+    for (k, v) in t {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(sub) => flatten(&key, sub, out),
+            other => out.push((key, other.clone())),
+        }
+    }
+}
+
+fn strings(what: &str, v: &toml::Value) -> Result<Vec<String>> {
+    let arr = v
+        .as_array()
+        .ok_or_else(|| Error::invalid(what, "must be a list of names"))?;
+    let out: Option<Vec<String>> = arr.iter().map(|x| x.as_str().map(str::to_string)).collect();
+    let out = out.ok_or_else(|| Error::invalid(what, "must be a list of names"))?;
+    if out.is_empty() {
+        return Err(Error::invalid(what, "must not be empty"));
+    }
+    Ok(out)
+}
+
+fn count(what: &str, v: &toml::Value) -> Result<usize> {
+    match v.as_integer() {
+        Some(i) if i >= 1 => Ok(i as usize),
+        _ => Err(Error::invalid(what, "must be an integer of at least 1")),
+    }
+}
+
+impl Sweep {
+    /// Reads and validates a sweep file; errors name the key. Relative test files are resolved
+    /// against the file's folder.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        Self::from_file_with(path, &[])
+    }
+
+    /// [`Sweep::from_file`] with `--set key=value` overrides applied to the file's table first
+    /// (run keys and `sweep.*` keys alike: `--set sweep.repetitions=1` replaces the list).
+    pub fn from_file_with(path: &Path, sets: &[String]) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let text = if sets.is_empty() {
+            text
+        } else {
+            let mut t: toml::Table = toml::from_str(&text).map_err(|e| Error::bad_file(path, e.message()))?;
+            for set in sets {
+                apply_set(&mut t, set)?;
+            }
+            toml::to_string(&t).map_err(|e| Error::invalid("--set", e.to_string()))?
+        };
+        Self::from_toml(&text, dir).map_err(|e| match e {
+            Error::Invalid { what, msg } => Error::bad_file(path, format!("{what}: {msg}")),
+            other => other,
+        })
+    }
+
+    /// Parses and validates sweep TOML text; relative test paths are resolved against `dir`.
+    pub fn from_toml(text: &str, dir: &Path) -> Result<Self> {
+        let mut base: toml::Table =
+            toml::from_str(text).map_err(|e| Error::invalid("sweep file", e.message()))?;
+        let sw = match base.remove("sweep") {
+            Some(toml::Value::Table(t)) => t,
+            Some(_) => return Err(Error::invalid("sweep", "must be a table")),
+            None => {
+                return Err(Error::invalid(
+                    "sweep",
+                    "missing: a sweep file needs a [sweep] table",
+                ));
+            }
+        };
+        // A run's fixed test set, like the sweep's own files, is relative to the sweep file.
+        if let Some(toml::Value::Table(ev)) = base.get_mut("eval")
+            && let Some(toml::Value::String(t)) = ev.get_mut("test")
+            && Path::new(t.as_str()).is_relative()
+        {
+            let joined = dir.join(t.as_str());
+            *t = std::path::absolute(&joined)
+                .unwrap_or(joined)
+                .display()
+                .to_string();
+        }
+        // The base must be a valid run configuration by itself.
+        let base_cfg: RunConfig = toml::Value::Table(base.clone())
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::invalid("base configuration", e.message()))?;
+        let seed = base_cfg.seed;
+
+        let get = |k: &str| sw.get(k);
+        let envs = match get("envs") {
+            Some(v) => strings("sweep.envs", v)?,
+            None => vec![base_cfg.env.name.clone()],
+        };
+        let inits = match get("inits") {
+            Some(v) => strings("sweep.inits", v)?,
+            None => vec![base_cfg.init.method.clone()],
+        };
+        let episodes = match get("episodes") {
+            Some(v) => {
+                let arr = v
+                    .as_array()
+                    .ok_or_else(|| Error::invalid("sweep.episodes", "must be a list of budgets"))?;
+                let e: Option<Vec<usize>> = arr
+                    .iter()
+                    .map(|x| x.as_integer().filter(|&i| i >= 1).map(|i| i as usize))
+                    .collect();
+                let e = e.ok_or_else(|| {
+                    Error::invalid("sweep.episodes", "every budget must be an integer of at least 1")
+                })?;
+                if e.is_empty() {
+                    return Err(Error::invalid("sweep.episodes", "must not be empty"));
+                }
+                e
+            }
+            None => vec![base_cfg.init.episodes],
+        };
+        for (what, list) in [("sweep.envs", &envs), ("sweep.inits", &inits)] {
+            let set: BTreeSet<&String> = list.iter().collect();
+            if set.len() != list.len() {
+                return Err(Error::invalid(what, "lists a value twice"));
+            }
+        }
+        let repetitions = get("repetitions").map_or(Ok(1), |v| count("sweep.repetitions", v))?;
+        let full_loop = match get("full_loop") {
+            None => false,
+            Some(v) => v
+                .as_bool()
+                .ok_or_else(|| Error::invalid("sweep.full_loop", "must be true or false"))?,
+        };
+        let bins = get("bins").map_or(Ok(40), |v| count("sweep.bins", v))?;
+
+        // Test trajectories.
+        let mut test = TestSpec {
+            n: 50,
+            generations: base_cfg.ns.generations,
+            seed,
+            files: BTreeMap::new(),
+        };
+        if let Some(t) = get("test") {
+            let t = t
+                .as_table()
+                .ok_or_else(|| Error::invalid("sweep.test", "must be a table"))?;
+            for (k, v) in t {
+                let what = format!("sweep.test.{k}");
+                match k.as_str() {
+                    "n" => test.n = count(&what, v)?,
+                    "generations" => test.generations = count(&what, v)?,
+                    "seed" => {
+                        test.seed = v
+                            .as_integer()
+                            .filter(|&i| i >= 0)
+                            .ok_or_else(|| Error::invalid(&what, "must be a non-negative integer"))?
+                            as u64
+                    }
+                    env if envs.iter().any(|e| e == env) => {
+                        let p = v
+                            .as_str()
+                            .ok_or_else(|| Error::invalid(&what, "must be a file path"))?;
+                        let p = dir.join(p);
+                        if !p.is_file() {
+                            return Err(Error::invalid(&what, format!("{}: no such file", p.display())));
+                        }
+                        test.files.insert(env.to_string(), p);
+                    }
+                    _ => {
+                        return Err(Error::invalid(
+                            &what,
+                            format!(
+                                "unknown key: expected {} or an environment of sweep.envs",
+                                TEST_KEYS.join(", ")
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+
+        // Other swept keys.
+        let mut rest = toml::Table::new();
+        for (k, v) in &sw {
+            if !OWN_KEYS.contains(&k.as_str()) {
+                rest.insert(k.clone(), v.clone());
+            }
+        }
+        let mut flat = vec![];
+        flatten("", &rest, &mut flat);
+        let mut extras = vec![];
+        for (k, v) in flat {
+            let what = format!("sweep.\"{k}\"");
+            if !k.contains('.') && k != "seed" {
+                return Err(Error::invalid(
+                    &what,
+                    format!(
+                        "unknown key: expected {} or a dotted config key such as \"model.hidden\"",
+                        OWN_KEYS.join(", ")
+                    ),
+                ));
+            }
+            if ["seed", "env.name", "init.method", "init.episodes"].contains(&k.as_str()) {
+                return Err(Error::invalid(
+                    &what,
+                    "is set by the sweep itself (envs, inits, episodes, repetitions)",
+                ));
+            }
+            let vals = match v {
+                toml::Value::Array(a) if !a.is_empty() => a,
+                _ => return Err(Error::invalid(&what, "must be a non-empty list of values")),
+            };
+            for (i, val) in vals.iter().enumerate() {
+                let mut t = base.clone();
+                set_dotted(&mut t, &k, val.clone()).map_err(|m| Error::invalid(&what, m))?;
+                let cfg: RunConfig = toml::Value::Table(t)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| Error::invalid(format!("{what}[{i}]"), e.message()))?;
+                cfg.check()
+                    .map_err(|e| Error::invalid(format!("{what}[{i}]"), e.to_string()))?;
+            }
+            extras.push((k, vals));
+        }
+
+        let mut sweep = Sweep {
+            base,
+            seed,
+            envs,
+            inits,
+            episodes,
+            repetitions,
+            extras,
+            full_loop,
+            bins,
+            test,
+            cells: vec![],
+        };
+        sweep.cells = sweep.enumerate();
+        // Every cell's configuration must check (a budget against loop.real_budget, an env
+        // against a horizon, ...): the first failure names the swept key.
+        let mut seen = BTreeSet::new();
+        for c in &sweep.cells {
+            let key = (
+                c.env.clone(),
+                c.init.clone(),
+                c.episodes,
+                format!("{:?}", c.extras),
+            );
+            if seen.insert(key) {
+                sweep.cell_config(c)?;
+            }
+        }
+        Ok(sweep)
+    }
+}
