@@ -210,7 +210,9 @@ fn shards_resume_user_test_set_and_plots_agree() {
         String::from_utf8_lossy(&o.stderr).contains("needs 22-D states"),
         "{o:?}"
     );
-    assert_eq!(std::fs::read_dir(d.join("cells")).unwrap().count(), 0);
+    for made in ["sweep.json", "cells", "test"] {
+        assert!(!d.join(made).exists(), "{made} made before the test file was checked");
+    }
 }
 
 #[test]

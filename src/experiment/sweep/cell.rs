@@ -9,6 +9,7 @@ use super::spec::Sweep;
 use crate::data::npz::Npz;
 use crate::data::{TestTrajectories, Transitions};
 use crate::env::Env;
+use crate::eval::coverage::CoverageCurve;
 use crate::eval::{ModelClosedLoop, prediction_errors};
 use crate::experiment as ex;
 use crate::model::EnsembleModel;
@@ -58,6 +59,20 @@ fn histograms(env: &dyn Env, tr: &Trajectories, bins: usize) -> DataHistograms {
     }
 }
 
+/// The coverage curve of every real evaluation of the run in `run_dir` (its `evaluated.npz`, in
+/// the order they were spent) on `cells` per dimension.
+pub fn real_curve(run_dir: &Path, env: &dyn Env, cells: usize) -> Result<CoverageCurve> {
+    let p = run_dir.join("evaluated.npz");
+    let (shape, bd) = Npz::read(&p)?.floats("bd")?;
+    if shape.len() != 2 || shape[1] != env.bd_dim() {
+        return Err(Error::bad_file(
+            &p,
+            format!("bd of shape {shape:?}, expected (N, {})", env.bd_dim()),
+        ));
+    }
+    Ok(CoverageCurve::new(&bd, env.bd_bounds(), cells))
+}
+
 fn read_loop(run_dir: &Path, env: &dyn Env) -> Result<LoopResult> {
     let mp = run_dir.join("metrics.jsonl");
     let text = std::fs::read_to_string(&mp).map_err(|e| Error::io(&mp, e))?;
@@ -65,8 +80,7 @@ fn read_loop(run_dir: &Path, env: &dyn Env) -> Result<LoopResult> {
     let mut coverage = vec![];
     let (mut bd_error_median, mut test_bd_error_median) = (vec![], vec![]);
     for line in text.lines().filter(|l| !l.trim().is_empty()) {
-        let m: ex::IterationMetrics =
-            serde_json::from_str(line).map_err(|e| Error::bad_file(&mp, e.to_string()))?;
+        let m: ex::IterationMetrics = serde_json::from_str(line).map_err(|e| Error::json(&mp, e))?;
         real_evaluations.push(m.real_evaluations);
         coverage.push(m.real_archive_coverage);
         bd_error_median.push(m.bd_error_median);
@@ -124,12 +138,52 @@ impl ex::RunProgress for CellObserver {
 /// (in `cells/<id>/run/`), a prediction-error cell the run's bootstrap alone (gather and the
 /// first training, no search), then the study's prediction errors of the final model on the
 /// shared test trajectories.
-pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) -> Result<CellResult> {
+///
+/// A model-free cell (`real-ns`, `random-*`) is its whole run in `cells/<id>/run/`, with no
+/// prediction errors (it has no model) and no data histograms; `test` is `None` for it.
+pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: Option<&TestTrajectories>) -> Result<CellResult> {
     let t0 = Instant::now();
     let cfg = sw.cell_config(cell)?;
     let c = &cfg.cfg;
     let env = crate::env::make(&c.env.name)?;
     let env = env.as_ref();
+    let rd = dir.join("cells").join(&cell.id).join("run");
+    let Some(test) = test.filter(|_| cell.model_based(sw)) else {
+        if cell.model_based(sw) {
+            return Err(Error::invalid(
+                format!("cell {}", cell.id),
+                "a model cell needs the test trajectories",
+            ));
+        }
+        ex::run(&cfg, &rd, true, &mut ex::Silent)?;
+        let seconds = t0.elapsed().as_secs_f64();
+        return Ok(CellResult {
+            index: cell.index,
+            id: cell.id.clone(),
+            seed: cell.seed,
+            env: cell.env.clone(),
+            method: cell.method.clone(),
+            init: cell.init.clone(),
+            episodes: cell.episodes,
+            repetition: cell.repetition,
+            extras: vec![],
+            transitions: 0,
+            train_epochs: 0,
+            train_holdout_loss: f64::NAN,
+            test_trajectories: 0,
+            horizons: vec![],
+            full_per_trajectory: vec![],
+            along: vec![],
+            hist: None,
+            full_loop: Some(read_loop(&rd, env)?),
+            real_curve: Some(real_curve(&rd, env, cfg.eval_cells)?),
+            seconds,
+            gather_seconds: 0.0,
+            train_seconds: 0.0,
+            eval_seconds: 0.0,
+            identity: cell_identity(sw, cell)?,
+        });
+    };
     let mut obs = CellObserver {
         bins: sw.bins,
         env: crate::env::make(&c.env.name)?,
@@ -149,7 +203,6 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) ->
         log: ex::evaluated::EvalLog::new(env.bd_bounds(), p, cfg.eval_cells),
     };
     let (model, full_loop, gather_seconds) = if sw.full_loop {
-        let rd = dir.join("cells").join(&cell.id).join("run");
         ex::run(&cfg, &rd, true, &mut obs)?;
         if obs.seen.is_none() {
             // A resumed run gathered before it was stopped: its bootstrap is gathered again for
@@ -157,7 +210,8 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) ->
             ex::methods::model::bootstrap(&ctx, &mut core, &mut obs)?;
         }
         let model = EnsembleModel::load(rd.join("model.mbns"))?;
-        (model, Some(read_loop(&rd, env)?), 0.0)
+        let lr = read_loop(&rd, env)?;
+        (model, Some((lr, real_curve(&rd, env, cfg.eval_cells)?)), 0.0)
     } else {
         let mut timer = Timed {
             t0,
@@ -182,6 +236,7 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) ->
         id: cell.id.clone(),
         seed: cell.seed,
         env: cell.env.clone(),
+        method: cell.method.clone(),
         init: cell.init.clone(),
         episodes: cell.episodes,
         repetition: cell.repetition,
@@ -207,8 +262,9 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: &TestTrajectories) ->
             .collect(),
         full_per_trajectory: pe.full_per_trajectory,
         along: pe.along,
-        hist,
-        full_loop,
+        hist: Some(hist),
+        real_curve: full_loop.as_ref().map(|(_, rc)| rc.clone()),
+        full_loop: full_loop.map(|(l, _)| l),
         seconds: t0.elapsed().as_secs_f64(),
         gather_seconds,
         train_seconds,

@@ -7,9 +7,9 @@ use rayon::prelude::*;
 
 use super::cell::run_cell;
 use super::grid::{Cell, cell_identity};
-use super::results::{CellResult, info, read_result, result_path, write_json};
+use super::results::{CellResult, SweepInfo, info, read_result, result_path, write_json};
 use super::spec::Sweep;
-use super::test_traj::test_set;
+use super::test_traj::{test_set, user_test_set};
 use crate::{Error, Result};
 
 /// `--shard I/N`: only cells with `index % N == I`.
@@ -78,11 +78,18 @@ pub fn run(
     shard: Option<Shard>,
     progress: &dyn SweepProgress,
 ) -> Result<SweepOutcome> {
+    // A user's test file is read and checked before anything is created.
+    let mut tests = BTreeMap::new();
+    for env in &sw.envs {
+        if let Some(t) = user_test_set(sw, env)? {
+            tests.insert(env.clone(), t);
+        }
+    }
     for sub in ["cells", "test"] {
         let p = dir.join(sub);
         std::fs::create_dir_all(&p).map_err(|e| Error::io(&p, e))?;
     }
-    write_json(&dir.join("sweep.json"), &info(sw))?;
+    write_shared_json(&dir.join("sweep.json"), &info(sw))?;
     let selected: Vec<&Cell> = sw
         .cells
         .iter()
@@ -104,8 +111,7 @@ pub fn run(
         }
     }
     let skipped = selected.len() - pending.len();
-    let mut tests = BTreeMap::new();
-    for c in &pending {
+    for c in pending.iter().filter(|c| c.model_based(sw)) {
         if !tests.contains_key(&c.env) {
             tests.insert(c.env.clone(), test_set(sw, dir, &c.env, progress)?);
         }
@@ -116,7 +122,7 @@ pub fn run(
         .with_max_len(1)
         .filter_map(|c| {
             let r = (|| {
-                let r = run_cell(sw, c, dir, &tests[&c.env])?;
+                let r = run_cell(sw, c, dir, tests.get(&c.env))?;
                 let p = result_path(dir, &c.id);
                 let folder = p.parent().unwrap_or(dir);
                 std::fs::create_dir_all(folder).map_err(|e| Error::io(folder, e))?;
@@ -125,7 +131,7 @@ pub fn run(
                 Ok::<_, Error>(())
             })();
             r.err()
-                .map(|e| Error::invalid(format!("cell {} ({})", c.index, c.id), e.to_string()))
+                .map(|e| Error::context(format!("cell {} ({})", c.index, c.id), e))
         })
         .collect();
     if let Some(e) = errors.into_iter().next() {
@@ -136,6 +142,35 @@ pub fn run(
         skipped,
         ran: pending.len(),
     })
+}
+
+/// Writes `sweep.json` once: the first shard links it into place atomically; the others (and
+/// reruns of the same grid) find it equal and leave it alone. A changed grid (a value added to a
+/// list) replaces it, atomically: the cells' identities decide what is rerun.
+fn write_shared_json(path: &Path, info: &SweepInfo) -> Result<()> {
+    let same = |p: &Path| {
+        std::fs::read_to_string(p)
+            .ok()
+            .and_then(|t| serde_json::from_str::<SweepInfo>(&t).ok())
+            .is_some_and(|have| have == *info)
+    };
+    if same(path) {
+        return Ok(());
+    }
+    if !path.exists() {
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let tmp = dir.join(format!(".sweep.json.{}.part", std::process::id()));
+        write_json(&tmp, info)?;
+        let linked = std::fs::hard_link(&tmp, path);
+        let _ = std::fs::remove_file(&tmp);
+        match linked {
+            Ok(()) => return Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && same(path) => return Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(Error::io(path, e)),
+        }
+    }
+    write_json(path, info)
 }
 
 #[cfg(test)]

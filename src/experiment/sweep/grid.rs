@@ -14,16 +14,27 @@ pub struct Cell {
     pub id: String,
     /// Environment name.
     pub env: String,
-    /// Initializer name.
+    /// The `sweep.methods` entry's name.
+    pub method: String,
+    /// Position of that entry in `sweep.methods`.
+    pub method_index: usize,
+    /// Initializer name (`none` for a model-free method's cell).
     pub init: String,
-    /// Budget: episodes of initial data.
+    /// Budget: episodes of initial data (0 for a model-free method's cell).
     pub episodes: usize,
-    /// Repetition, `0..repetitions`.
+    /// Repetition, `0..repetitions`: cells of one repetition of every method are paired.
     pub repetition: usize,
-    /// The other swept keys with this cell's value, in key order.
+    /// The other swept keys with this cell's value, in key order (none for a model-free cell).
     pub extras: Vec<(String, toml::Value)>,
     /// The cell's run seed.
     pub seed: u64,
+}
+
+impl Cell {
+    /// Whether the cell learns a model (its method entry is `model`-based).
+    pub fn model_based(&self, sw: &Sweep) -> bool {
+        sw.methods[self.method_index].method.is_model_based()
+    }
 }
 
 /// Inline TOML of a value, as used in coordinates and CSV columns (`[200, 200]`, `"mean"`, `3`).
@@ -77,28 +88,60 @@ impl Sweep {
             combos = next;
         }
         let mut cells = vec![];
-        for env in &self.envs {
-            for init in &self.inits {
-                for &ep in &self.episodes {
-                    for combo in &combos {
-                        for rep in 0..self.repetitions {
-                            let mut coord = format!("env={env};init={init};episodes={ep};rep={rep}");
-                            let mut id = format!("{}-{}-e{ep}", slug(env), slug(init));
-                            for (k, v) in combo {
-                                coord.push_str(&format!(";{k}={}", value_text(v)));
-                                id.push_str(&format!("-{}", slug(&format!("{k}={}", value_text(v)))));
+        for (mi, m) in self.methods.iter().enumerate() {
+            for env in &self.envs {
+                if !m.method.is_model_based() {
+                    // A model-free method has no initializer, budget or model keys: one cell per
+                    // repetition.
+                    for rep in 0..self.repetitions {
+                        let coord = format!("env={env};method={};rep={rep}", m.name);
+                        cells.push(Cell {
+                            index: cells.len(),
+                            id: format!("{}-{}-r{rep}", slug(env), slug(&m.name)),
+                            env: env.clone(),
+                            method: m.name.clone(),
+                            method_index: mi,
+                            init: "none".into(),
+                            episodes: 0,
+                            repetition: rep,
+                            extras: vec![],
+                            seed: derive_seed(self.seed, fnv1a(&coord)),
+                        });
+                    }
+                    continue;
+                }
+                // The plain `model` entry keeps the coordinates (so the seeds) and ids of a
+                // sweep without `methods`; another model entry adds its name to both.
+                let (mcoord, mid) = if m.is_plain_model() {
+                    (String::new(), String::new())
+                } else {
+                    (format!("method={};", m.name), format!("{}-", slug(&m.name)))
+                };
+                for init in &self.inits {
+                    for &ep in &self.episodes {
+                        for combo in &combos {
+                            for rep in 0..self.repetitions {
+                                let mut coord =
+                                    format!("env={env};{mcoord}init={init};episodes={ep};rep={rep}");
+                                let mut id = format!("{}-{mid}{}-e{ep}", slug(env), slug(init));
+                                for (k, v) in combo {
+                                    coord.push_str(&format!(";{k}={}", value_text(v)));
+                                    id.push_str(&format!("-{}", slug(&format!("{k}={}", value_text(v)))));
+                                }
+                                id.push_str(&format!("-r{rep}"));
+                                cells.push(Cell {
+                                    index: cells.len(),
+                                    id,
+                                    env: env.clone(),
+                                    method: m.name.clone(),
+                                    method_index: mi,
+                                    init: init.clone(),
+                                    episodes: ep,
+                                    repetition: rep,
+                                    extras: combo.clone(),
+                                    seed: derive_seed(self.seed, fnv1a(&coord)),
+                                });
                             }
-                            id.push_str(&format!("-r{rep}"));
-                            cells.push(Cell {
-                                index: cells.len(),
-                                id,
-                                env: env.clone(),
-                                init: init.clone(),
-                                episodes: ep,
-                                repetition: rep,
-                                extras: combo.clone(),
-                                seed: derive_seed(self.seed, fnv1a(&coord)),
-                            });
                         }
                     }
                 }
@@ -107,34 +150,52 @@ impl Sweep {
         cells
     }
 
-    /// The checked run configuration of a cell (the base with the cell's values and seed).
+    /// The checked run configuration of a cell: the base, then its method entry's `set`, then
+    /// the cell's environment, method, initializer, budget and swept values, and its seed.
     pub fn cell_config(&self, c: &Cell) -> Result<CheckedRunConfig> {
+        let m = &self.methods[c.method_index];
         let mut t = self.base.clone();
         let what = || format!("cell {} ({})", c.index, c.id);
         let mut set =
-            |k: &str, v: toml::Value| set_dotted(&mut t, k, v).map_err(|m| Error::invalid(what(), m));
-        set("env.name", toml::Value::String(c.env.clone()))?;
-        set("init.method", toml::Value::String(c.init.clone()))?;
-        set("init.episodes", toml::Value::Integer(c.episodes as i64))?;
-        for (k, v) in &c.extras {
+            |k: &str, v: toml::Value| set_dotted(&mut t, k, v).map_err(|e| Error::invalid(what(), e));
+        for (k, v) in &m.set {
             set(k, v.clone())?;
+        }
+        set("env.name", toml::Value::String(c.env.clone()))?;
+        set("loop.method", toml::Value::String(m.method.name().into()))?;
+        if m.method.is_model_based() {
+            set("init.method", toml::Value::String(c.init.clone()))?;
+            set("init.episodes", toml::Value::Integer(c.episodes as i64))?;
+            for (k, v) in &c.extras {
+                set(k, v.clone())?;
+            }
         }
         let mut cfg: RunConfig = toml::Value::Table(t)
             .try_into()
             .map_err(|e: toml::de::Error| Error::invalid(what(), e.message()))?;
         cfg.seed = c.seed;
         cfg.check().map_err(|e| {
-            let m = e.to_string();
-            let key = if m.starts_with("env.name") {
-                "sweep.envs"
-            } else if m.starts_with("init.method") {
-                "sweep.inits"
-            } else if m.starts_with("init.episodes") || m.starts_with("loop.real_budget") {
-                "sweep.episodes"
-            } else {
-                "sweep"
+            // Named by the sweep key that gave the offending value.
+            let key = match &e {
+                Error::Invalid { what, .. } | Error::Context { what, .. } => what.as_str(),
+                _ => "",
             };
-            Error::invalid(key, format!("{m} (cell {})", c.id))
+            let key = if key.starts_with("env.name") {
+                "sweep.envs".to_string()
+            } else if !m.set.is_empty() && m.set.iter().any(|(k, _)| key.starts_with(k.as_str())) {
+                format!("sweep.methods[{}] ({})", c.method_index, m.name)
+            } else if key.starts_with("init.method") {
+                "sweep.inits".to_string()
+            } else if key.starts_with("init.episodes") || key.starts_with("loop.real_budget") {
+                if m.method.is_model_based() {
+                    "sweep.episodes".to_string()
+                } else {
+                    format!("sweep.methods[{}] ({})", c.method_index, m.name)
+                }
+            } else {
+                "sweep".to_string()
+            };
+            Error::context(format!("{key} (cell {})", c.id), e)
         })
     }
 

@@ -42,12 +42,13 @@ mod slurm;
 mod spec;
 mod test_traj;
 
-pub use cell::run_cell;
+pub use cell::{real_curve, run_cell};
 pub use exec::{QuietSweep, Shard, SweepOutcome, SweepProgress, run};
 pub use grid::{Cell, cell_identity, fnv1a, value_text};
 pub use results::{
-    CellResult, DataHistograms, HorizonResult, LoopResult, SweepInfo, info, read_result, result_path,
+    CellResult, DataHistograms, HorizonResult, LoopResult, MethodInfo, SweepInfo, info, read_result,
+    result_path,
 };
 pub use slurm::slurm_script;
-pub use spec::{Sweep, TestSpec};
-pub use test_traj::{farthest_points, make_test_trajectories, test_set};
+pub use spec::{MethodEntry, Sweep, TestSpec};
+pub use test_traj::{farthest_points, make_test_trajectories, test_set, test_spec, user_test_set};

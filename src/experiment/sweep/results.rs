@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::spec::Sweep;
 use crate::data::npz::write_atomic;
+use crate::eval::coverage::CoverageCurve;
 use crate::{Error, Result};
 
 /// A cell's prediction error at one horizon.
@@ -64,6 +65,10 @@ pub struct CellResult {
     pub id: String,
     pub seed: u64,
     pub env: String,
+    /// The `sweep.methods` entry (`model` in a sweep without `methods`).
+    #[serde(default = "model_name")]
+    pub method: String,
+    /// The initializer (`none` for a model-free method).
     pub init: String,
     pub episodes: usize,
     pub repetition: usize,
@@ -83,8 +88,13 @@ pub struct CellResult {
     /// Mean error along the full-horizon rollout, `t = 0..=T`.
     #[serde(with = "crate::experiment::nullable::vec")]
     pub along: Vec<f64>,
-    pub hist: DataHistograms,
+    /// Training-data histograms; `None` for a model-free cell (no initial data).
+    pub hist: Option<DataHistograms>,
     pub full_loop: Option<LoopResult>,
+    /// Coverage on `eval.coverage_cells` of every real evaluation of the run in order, the
+    /// initializer's episodes first (from its `evaluated.npz`): for full-loop and model-free cells.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub real_curve: Option<CoverageCurve>,
     /// Wall-clock seconds of the cell (not part of results.csv), and of its phases: gathering,
     /// training (the whole loop with `full_loop`), prediction errors.
     pub seconds: f64,
@@ -100,6 +110,48 @@ pub struct CellResult {
     pub identity: String,
 }
 
+fn model_name() -> String {
+    "model".into()
+}
+
+impl CellResult {
+    /// Whether the cell learned a model (it has prediction errors and data histograms).
+    pub fn model_based(&self) -> bool {
+        self.hist.is_some()
+    }
+}
+
+/// A `sweep.methods` entry as `sweep.json` records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MethodInfo {
+    /// The entry's name.
+    pub name: String,
+    /// Its engine method (`model`, `real-ns`, `random-policies`, `random-actions`).
+    pub method: String,
+    /// Its `set` keys as `key = value` (inline TOML values).
+    #[serde(default)]
+    pub set: Vec<String>,
+}
+
+impl MethodInfo {
+    /// Whether the method learns a model.
+    pub fn model_based(&self) -> bool {
+        self.method == "model"
+    }
+}
+
+fn default_methods() -> Vec<MethodInfo> {
+    vec![MethodInfo {
+        name: "model".into(),
+        method: "model".into(),
+        set: vec![],
+    }]
+}
+
+fn is_default_methods(m: &[MethodInfo]) -> bool {
+    m == default_methods().as_slice()
+}
+
 /// The grid description written to `DIR/sweep.json` (identical for every shard).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SweepInfo {
@@ -111,6 +163,10 @@ pub struct SweepInfo {
     /// Other swept keys, in column order.
     pub extra_keys: Vec<String>,
     pub full_loop: bool,
+    /// `sweep.methods`, in order (left out of the file when it is the default `["model"]`, so a
+    /// sweep without methods writes the same `sweep.json` as before).
+    #[serde(default = "default_methods", skip_serializing_if = "is_default_methods")]
+    pub methods: Vec<MethodInfo>,
     /// Every cell's id, in index order: `report` keeps only these (a folder may hold results of
     /// values since removed from the lists).
     pub cell_ids: Vec<String>,
@@ -126,6 +182,19 @@ pub fn info(sw: &Sweep) -> SweepInfo {
         repetitions: sw.repetitions,
         extra_keys: sw.extra_keys(),
         full_loop: sw.full_loop,
+        methods: sw
+            .methods
+            .iter()
+            .map(|m| MethodInfo {
+                name: m.name.clone(),
+                method: m.method.name().into(),
+                set: m
+                    .set
+                    .iter()
+                    .map(|(k, v)| format!("{k} = {}", super::value_text(v)))
+                    .collect(),
+            })
+            .collect(),
         cell_ids: sw.cells.iter().map(|c| c.id.clone()).collect(),
     }
 }
@@ -142,6 +211,6 @@ pub fn read_result(path: &Path) -> Option<CellResult> {
 }
 
 pub(crate) fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<()> {
-    let js = serde_json::to_string_pretty(v).map_err(|e| Error::invalid("json", e.to_string()))?;
+    let js = serde_json::to_string_pretty(v).map_err(|e| Error::json(path, e))?;
     write_atomic(path, |w| std::io::Write::write_all(w, js.as_bytes()))
 }

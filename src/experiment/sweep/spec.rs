@@ -4,12 +4,13 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use super::grid::Cell;
-use crate::experiment::config::{RunConfig, apply_set, set_dotted};
+use crate::experiment::config::{Method, RunConfig, apply_set, set_dotted};
 use crate::{Error, Result};
 
 /// Keys of `[sweep]` with a meaning of their own; any other key is a swept config key.
-const OWN_KEYS: [&str; 7] = [
+const OWN_KEYS: [&str; 8] = [
     "envs",
+    "methods",
     "inits",
     "episodes",
     "repetitions",
@@ -34,6 +35,39 @@ pub struct TestSpec {
     pub files: BTreeMap<String, PathBuf>,
 }
 
+/// Keys a sweep sets itself in every cell: neither swept nor set by a method entry.
+const SWEEP_SET: [&str; 5] = ["seed", "env.name", "init.method", "init.episodes", "loop.method"];
+
+/// One entry of `sweep.methods`: a named way of spending real evaluations, with run-config keys
+/// of its own.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MethodEntry {
+    /// The entry's name (cell ids, report rows); unique in the list.
+    pub name: String,
+    /// The engine's method (`loop.method` of its cells).
+    pub method: Method,
+    /// Dotted run-config keys and values applied to this entry's cells, after the base and
+    /// before the cell's own values.
+    pub set: Vec<(String, toml::Value)>,
+}
+
+impl MethodEntry {
+    /// The default entry: the base's `loop.method` under its own name, setting nothing.
+    pub fn plain(method: Method) -> Self {
+        Self {
+            name: method.name().to_string(),
+            method,
+            set: vec![],
+        }
+    }
+
+    /// Whether this is the entry of a sweep without `methods` (its cells keep the ids, seeds and
+    /// coordinates a sweep had before `methods` existed).
+    pub fn is_plain_model(&self) -> bool {
+        self.method == Method::Model && self.name == "model"
+    }
+}
+
 /// A parsed, validated sweep.
 #[derive(Debug, Clone)]
 pub struct Sweep {
@@ -47,8 +81,11 @@ pub struct Sweep {
     pub inits: Vec<String>,
     /// `sweep.episodes`, the budgets (default: the base's `init.episodes`).
     pub episodes: Vec<usize>,
-    /// `sweep.repetitions` (default 1).
+    /// `sweep.repetitions` (default 1). Repetition `r` of every method entry is paired with
+    /// repetition `r` of the others (the efficiency ratio compares them).
     pub repetitions: usize,
+    /// `sweep.methods` (default: the base's `loop.method`, i.e. `["model"]`).
+    pub methods: Vec<MethodEntry>,
     /// Other swept keys (dotted paths) and their values, in key order.
     pub extras: Vec<(String, Vec<toml::Value>)>,
     /// Run the whole model-based NS loop in each cell.
@@ -262,10 +299,10 @@ impl Sweep {
                     ),
                 ));
             }
-            if ["seed", "env.name", "init.method", "init.episodes"].contains(&k.as_str()) {
+            if SWEEP_SET.contains(&k.as_str()) {
                 return Err(Error::invalid(
                     &what,
-                    "is set by the sweep itself (envs, inits, episodes, repetitions)",
+                    "is set by the sweep itself (envs, methods, inits, episodes, repetitions)",
                 ));
             }
             let vals = match v {
@@ -279,10 +316,15 @@ impl Sweep {
                     .try_into()
                     .map_err(|e: toml::de::Error| Error::invalid(format!("{what}[{i}]"), e.message()))?;
                 cfg.check()
-                    .map_err(|e| Error::invalid(format!("{what}[{i}]"), e.to_string()))?;
+                    .map_err(|e| Error::context(format!("{what}[{i}]"), e))?;
             }
             extras.push((k, vals));
         }
+        let methods = match get("methods") {
+            Some(v) => parse_methods(v, &base, &extras)?,
+            None => vec![MethodEntry::plain(base_cfg.loop_.method)],
+        };
+        check_grid_size(&methods, &envs, &inits, &episodes, &extras, repetitions, bins)?;
 
         let mut sweep = Sweep {
             base,
@@ -291,6 +333,7 @@ impl Sweep {
             inits,
             episodes,
             repetitions,
+            methods,
             extras,
             full_loop,
             bins,
@@ -303,6 +346,7 @@ impl Sweep {
         let mut seen = BTreeSet::new();
         for c in &sweep.cells {
             let key = (
+                c.method_index,
                 c.env.clone(),
                 c.init.clone(),
                 c.episodes,
@@ -312,6 +356,175 @@ impl Sweep {
                 sweep.cell_config(c)?;
             }
         }
+        let mut ids = BTreeSet::new();
+        for c in &sweep.cells {
+            if !ids.insert(c.id.as_str()) {
+                return Err(Error::invalid(
+                    "sweep.methods",
+                    format!("two cells are named '{}': rename a method entry", c.id),
+                ));
+            }
+        }
         Ok(sweep)
     }
+}
+
+/// Parses `sweep.methods`: a non-empty list of method names (`"model"`, `"real-ns"`,
+/// `"random-policies"`, `"random-actions"`) or tables `{ name = "...", method = "...", set = {
+/// "ns.mu" = 10, ... } }`. Each `set` key is applied to the base alone, in order, and the result
+/// checked as `--set` would be, so an unknown key or a bad value names that key.
+fn parse_methods(
+    v: &toml::Value,
+    base: &toml::Table,
+    extras: &[(String, Vec<toml::Value>)],
+) -> Result<Vec<MethodEntry>> {
+    let arr = v
+        .as_array()
+        .ok_or_else(|| Error::invalid("sweep.methods", "must be a list of method names or tables"))?;
+    if arr.is_empty() {
+        return Err(Error::invalid("sweep.methods", "must not be empty"));
+    }
+    let method_of = |what: &str, v: &toml::Value| -> Result<Method> {
+        v.clone().try_into().map_err(|_| {
+            Error::invalid(
+                what,
+                format!(
+                    "'{}' is not a method: expected model, real-ns, random-policies or random-actions",
+                    super::value_text(v)
+                ),
+            )
+        })
+    };
+    let mut out: Vec<MethodEntry> = Vec::new();
+    for (i, item) in arr.iter().enumerate() {
+        let what = format!("sweep.methods[{i}]");
+        let entry = match item {
+            toml::Value::String(_) => MethodEntry::plain(method_of(&what, item)?),
+            toml::Value::Table(t) => {
+                for k in t.keys() {
+                    if !["name", "method", "set"].contains(&k.as_str()) {
+                        return Err(Error::invalid(
+                            format!("{what}.{k}"),
+                            "unknown key: expected name, method, set",
+                        ));
+                    }
+                }
+                let name = match t.get("name") {
+                    Some(n) => n
+                        .as_str()
+                        .ok_or_else(|| Error::invalid(format!("{what}.name"), "must be a string"))?
+                        .to_string(),
+                    None => String::new(),
+                };
+                let method = match t.get("method") {
+                    Some(m) => method_of(&format!("{what}.method"), m)?,
+                    None => method_of(&format!("{what}.method"), &toml::Value::String(name.clone()))
+                        .map_err(|_| Error::invalid(format!("{what}.method"), "missing"))?,
+                };
+                let name = if name.is_empty() {
+                    method.name().to_string()
+                } else {
+                    name
+                };
+                let mut set = vec![];
+                match t.get("set") {
+                    None => {}
+                    Some(toml::Value::Table(st)) => flatten("", st, &mut set),
+                    Some(_) => {
+                        return Err(Error::invalid(
+                            format!("{what}.set"),
+                            "must be a table of dotted run-config keys",
+                        ));
+                    }
+                }
+                MethodEntry { name, method, set }
+            }
+            _ => {
+                return Err(Error::invalid(
+                    &what,
+                    "must be a method name or a table { name, method, set }",
+                ));
+            }
+        };
+        let label = format!("{what} ({})", entry.name);
+        if entry.name.is_empty()
+            || !entry
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.')
+        {
+            return Err(Error::invalid(
+                format!("{what}.name"),
+                format!("'{}': use letters, digits, '-', '_' or '.'", entry.name),
+            ));
+        }
+        if out.iter().any(|e| e.name == entry.name) {
+            return Err(Error::invalid(
+                &label,
+                "names an entry twice (give each a distinct `name`)",
+            ));
+        }
+        // Applied one key at a time, so the error names the key at fault.
+        let mut t = base.clone();
+        for (k, val) in &entry.set {
+            let kw = format!("{label}: set.\"{k}\"");
+            if SWEEP_SET.contains(&k.as_str()) {
+                return Err(Error::invalid(
+                    kw,
+                    "is set by the sweep itself (envs, methods, inits, episodes, repetitions)",
+                ));
+            }
+            if entry.method.is_model_based() && extras.iter().any(|(x, _)| x == k) {
+                return Err(Error::invalid(
+                    kw,
+                    "is swept in [sweep]: the swept values would replace it",
+                ));
+            }
+            set_dotted(&mut t, k, val.clone()).map_err(|m| Error::invalid(&kw, m))?;
+            let _: RunConfig = toml::Value::Table(t.clone())
+                .try_into()
+                .map_err(|e: toml::de::Error| Error::invalid(&kw, e.message()))?;
+        }
+        out.push(entry);
+    }
+    Ok(out)
+}
+
+/// Refuses a grid whose cells (or their data summaries) would not fit in memory, before any is
+/// enumerated: an absurd `repetitions` or `bins` is a one-line error naming the key.
+fn check_grid_size(
+    methods: &[MethodEntry],
+    envs: &[String],
+    inits: &[String],
+    episodes: &[usize],
+    extras: &[(String, Vec<toml::Value>)],
+    repetitions: usize,
+    bins: usize,
+) -> Result<()> {
+    use crate::limits;
+    let combos = limits::product(
+        "sweep",
+        &extras.iter().map(|(_, v)| v.len() as u64).collect::<Vec<_>>(),
+    )?;
+    let model_entries = methods.iter().filter(|m| m.method.is_model_based()).count() as u64;
+    let free_entries = methods.len() as u64 - model_entries;
+    let per_rep = limits::product(
+        "sweep",
+        &[model_entries, inits.len() as u64, episodes.len() as u64, combos],
+    )?
+    .checked_add(free_entries)
+    .ok_or_else(|| Error::invalid("sweep", "the grid is absurdly large"))?;
+    let per_rep = limits::product("sweep", &[per_rep, envs.len() as u64])?;
+    // A cell in memory: its coordinates, id and values (a few hundred bytes), and its id again in
+    // `sweep.json`.
+    let cells = limits::product("sweep.repetitions", &[per_rep, repetitions as u64])?;
+    limits::check_product("sweep.repetitions", &[cells, 512])?;
+    // Histograms: (descriptor dimensions + actions) × bins counts per model cell, held by every
+    // running cell, written as JSON (about 12 bytes a count) and read back whole by `report`.
+    let per_count = limits::sum(&[
+        limits::product("sweep.bins", &[cells, 8])?,
+        limits::product("sweep.bins", &[rayon::current_num_threads() as u64, 20])?,
+    ]);
+    limits::check_product("sweep.bins", &[bins as u64, 4, per_count])?;
+    Ok(())
 }

@@ -14,6 +14,8 @@
 //!   `*_coverage.png` (real-archive coverage vs real evaluations) and `*_archives.png` (final
 //!   archive descriptors).
 
+pub mod efficiency;
+
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -63,9 +65,22 @@ pub fn load(dir: &Path) -> Result<(SweepInfo, Vec<CellResult>)> {
             ));
         }
         r.index = i;
+        if r.real_curve.is_none() && r.full_loop.is_some() {
+            // A result from before curves were stored: from the run's own evaluations.
+            r.real_curve = curve_of_run(&dir.join("cells").join(id).join("run"));
+        }
         cells.push(r);
     }
     Ok((info, cells))
+}
+
+/// The real coverage curve of a run folder, from its `config.toml` (for the grid) and
+/// `evaluated.npz`; `None` if either is missing or unreadable.
+fn curve_of_run(run: &Path) -> Option<crate::eval::coverage::CoverageCurve> {
+    let text = std::fs::read_to_string(run.join("config.toml")).ok()?;
+    let cfg = super::RunConfig::from_toml(&text).ok()?.check().ok()?;
+    let env = crate::env::make(&cfg.cfg.env.name).ok()?;
+    super::sweep::real_curve(run, env.as_ref(), cfg.eval_cells).ok()
 }
 
 fn csv_field(s: &str) -> String {
@@ -85,8 +100,16 @@ fn num(x: f64) -> String {
 }
 
 /// The tidy table: one row per cell and horizon.
+///
+/// With `sweep.methods` other than the default, a `method` column follows `cell`; model-free
+/// cells have no prediction errors, so no rows (their coverage is in `efficiency.csv`).
 pub fn results_csv(info: &SweepInfo, cells: &[CellResult]) -> String {
-    let mut out = String::from("index,cell,env,init,episodes,repetition");
+    let with_method = has_methods(info);
+    let mut out = String::from(if with_method {
+        "index,cell,method,env,init,episodes,repetition"
+    } else {
+        "index,cell,env,init,episodes,repetition"
+    });
     for k in &info.extra_keys {
         out.push(',');
         out.push_str(&csv_field(k));
@@ -95,11 +118,13 @@ pub fn results_csv(info: &SweepInfo, cells: &[CellResult]) -> String {
     for c in cells {
         let extras: BTreeMap<&str, &str> = c.extras.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
         for h in &c.horizons {
+            let _ = write!(out, "{},{}", c.index, csv_field(&c.id));
+            if with_method {
+                let _ = write!(out, ",{}", csv_field(&c.method));
+            }
             let _ = write!(
                 out,
-                "{},{},{},{},{},{}",
-                c.index,
-                csv_field(&c.id),
+                ",{},{},{},{}",
                 csv_field(&c.env),
                 csv_field(&c.init),
                 c.episodes,
@@ -162,14 +187,15 @@ fn sig(x: f64) -> String {
     }
 }
 
-/// A group of cells sharing env and other swept values: (env, extras label) → cells.
+/// A group of model cells sharing env, method entry and other swept values: (env, label) →
+/// cells. The label names the method entry unless it is the plain `model`.
 fn groups(cells: &[CellResult]) -> BTreeMap<(String, String), Vec<&CellResult>> {
     let mut g: BTreeMap<(String, String), Vec<&CellResult>> = BTreeMap::new();
-    for c in cells {
-        let label = c
-            .extras
-            .iter()
-            .map(|(k, v)| format!("{k} = {v}"))
+    for c in cells.iter().filter(|c| c.model_based()) {
+        let method = (c.method != "model").then(|| format!("method = {}", c.method));
+        let label = method
+            .into_iter()
+            .chain(c.extras.iter().map(|(k, v)| format!("{k} = {v}")))
             .collect::<Vec<_>>()
             .join(", ");
         g.entry((c.env.clone(), label)).or_default().push(c);
@@ -228,10 +254,22 @@ pub fn report_md(info: &SweepInfo, cells: &[CellResult]) -> String {
     let mut out = String::from("# Sweep report\n\n");
     let _ = writeln!(
         out,
-        "{} of {} cells finished. Environments {}; initializers {}; budgets {:?} episodes; {} repetitions{}{}.\n",
+        "{} of {} cells finished. Environments {};{} initializers {}; budgets {:?} episodes; {} repetitions{}{}.\n",
         cells.len(),
         info.cells,
         info.envs.join(", "),
+        if has_methods(info) {
+            format!(
+                " methods {};",
+                info.methods
+                    .iter()
+                    .map(|m| m.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        } else {
+            String::new()
+        },
         info.inits.join(", "),
         info.episodes,
         info.repetitions,
@@ -246,6 +284,9 @@ pub fn report_md(info: &SweepInfo, cells: &[CellResult]) -> String {
             ""
         }
     );
+    if !cells.iter().any(|c| c.model_based()) {
+        return out;
+    }
     out.push_str(
         "Prediction errors of the model trained on each initializer's data, on the shared test \
          trajectories: n-step errors are mean ± std of the absolute per-dimension error pooled over \
@@ -376,7 +417,10 @@ pub fn plots(dir: &Path, info: &SweepInfo, cells: &[CellResult]) -> Result<Vec<P
         // Training data on each descriptor dimension: one row of panels per budget, summed over
         // repetitions.
         let first = cs[0];
-        let d = first.hist.bd.len();
+        let Some(fh) = first.hist.as_ref() else {
+            continue;
+        };
+        let d = fh.bd.len();
         let axes = ["x", "y", "z"];
         let mut panels = vec![];
         for &b in &info.episodes {
@@ -384,13 +428,17 @@ pub fn plots(dir: &Path, info: &SweepInfo, cells: &[CellResult]) -> Result<Vec<P
                 continue;
             }
             for k in 0..d {
-                let [lo, hi] = first.hist.bd_bounds[k];
+                let [lo, hi] = fh.bd_bounds[k];
                 let series = inits
                     .iter()
                     .map(|i| {
-                        let mut counts = vec![0.0; first.hist.bins];
-                        for c in of(i).iter().filter(|c| c.episodes == b) {
-                            for (j, v) in c.hist.bd[k].iter().enumerate() {
+                        let mut counts = vec![0.0; fh.bins];
+                        for h in of(i)
+                            .iter()
+                            .filter(|c| c.episodes == b)
+                            .filter_map(|c| c.hist.as_ref())
+                        {
+                            for (j, v) in h.bd[k].iter().enumerate() {
                                 if j < counts.len() {
                                     counts[j] += *v as f64;
                                 }
@@ -427,9 +475,9 @@ pub fn plots(dir: &Path, info: &SweepInfo, cells: &[CellResult]) -> Result<Vec<P
         let series = inits
             .iter()
             .map(|i| {
-                let mut counts = vec![0.0; first.hist.bins];
-                for c in of(i).iter() {
-                    for (j, v) in c.hist.actions.iter().enumerate() {
+                let mut counts = vec![0.0; fh.bins];
+                for h in of(i).iter().filter_map(|c| c.hist.as_ref()) {
+                    for (j, v) in h.actions.iter().enumerate() {
                         if j < counts.len() {
                             counts[j] += *v as f64;
                         }
@@ -542,8 +590,8 @@ pub fn plots(dir: &Path, info: &SweepInfo, cells: &[CellResult]) -> Result<Vec<P
                         color: init_color(info, i),
                         points: pts,
                     }],
-                    x_range: Some(first.hist.bd_bounds[0]),
-                    y_range: first.hist.bd_bounds.get(1).copied(),
+                    x_range: Some(fh.bd_bounds[0]),
+                    y_range: fh.bd_bounds.get(1).copied(),
                 });
             }
             let p = pd.join(format!("{stem}_coverage.png"));
@@ -578,28 +626,76 @@ pub fn plots(dir: &Path, info: &SweepInfo, cells: &[CellResult]) -> Result<Vec<P
 }
 
 /// Writes `results.csv`, `report.md` and the plots for the sweep in `dir`.
+///
+/// Nothing is half-made on failure: every file is first written into a temporary folder in
+/// `dir`, and renamed into place only once all of them (plots included) exist; the targets are
+/// checked before the first rename.
 pub fn report(dir: &Path, with_plots: bool) -> Result<ReportOutcome> {
     let (info, cells) = load(dir)?;
     if cells.is_empty() {
         return Err(Error::bad_file(dir, "no finished cells (cells/*/result.json)"));
     }
-    let mut files = vec![];
-    for (name, text) in [
+    let eff = efficiency::efficiency(&info, &cells);
+    let stage = tempfile::Builder::new()
+        .prefix(".report-")
+        .tempdir_in(dir)
+        .map_err(|e| Error::io(dir, e))?;
+    let sd = stage.path();
+    let mut texts = vec![
         ("results.csv", results_csv(&info, &cells)),
-        ("report.md", report_md(&info, &cells)),
-    ] {
-        let p = dir.join(name);
+        (
+            "report.md",
+            report_md(&info, &cells) + &efficiency::efficiency_md(&info, &eff),
+        ),
+    ];
+    if !eff.is_empty() {
+        texts.push(("efficiency.csv", efficiency::efficiency_csv(&info, &eff)));
+        if eff.ratios.iter().any(|r| !r.is_empty()) {
+            texts.push(("ratios.csv", efficiency::ratios_csv(&info, &eff)));
+        }
+    }
+    let mut staged: Vec<PathBuf> = vec![];
+    for (name, text) in &texts {
+        let p = sd.join(name);
         write_atomic(&p, |w| std::io::Write::write_all(w, text.as_bytes()))?;
-        files.push(p);
+        staged.push(PathBuf::from(name));
     }
     if with_plots {
-        files.extend(plots(dir, &info, &cells)?);
+        for f in plots(sd, &info, &cells)? {
+            staged.push(PathBuf::from("plots").join(f.file_name().unwrap_or_default()));
+        }
+        if !eff.is_empty() {
+            let pd = sd.join("plots");
+            std::fs::create_dir_all(&pd).map_err(|e| Error::io(&pd, e))?;
+            for f in efficiency::plots(&pd, &eff)? {
+                staged.push(PathBuf::from("plots").join(f.file_name().unwrap_or_default()));
+            }
+        }
+    }
+    // Every target must be replaceable before the first is replaced.
+    if with_plots {
+        let pd = dir.join("plots");
+        std::fs::create_dir_all(&pd).map_err(|e| Error::io(&pd, e))?;
+    }
+    for rel in &staged {
+        crate::data::npz::check_output(&dir.join(rel))?;
+    }
+    let mut files = vec![];
+    for rel in &staged {
+        let to = dir.join(rel);
+        std::fs::rename(sd.join(rel), &to).map_err(|e| Error::io(&to, e))?;
+        files.push(to);
     }
     Ok(ReportOutcome {
         cells: cells.len(),
         expected: info.cells,
         files,
     })
+}
+
+/// Whether the sweep lists `methods` other than the default `["model"]`.
+fn has_methods(info: &SweepInfo) -> bool {
+    !(info.methods.len() == 1 && info.methods[0].name == "model" && info.methods[0].model_based())
 }
 
 /// The sweep's initializers that have cells in `cs`, in the sweep's order.
