@@ -153,13 +153,21 @@ impl Sweep {
     /// The checked run configuration of a cell: the base, then its method entry's `set`, then
     /// the cell's environment, method, initializer, budget and swept values, and its seed.
     pub fn cell_config(&self, c: &Cell) -> Result<CheckedRunConfig> {
+        self.cell_config_with(c, true)
+    }
+
+    /// [`Sweep::cell_config`], with or without the method entry's `set` (to tell whether a
+    /// failure comes from it).
+    fn cell_config_with(&self, c: &Cell, with_set: bool) -> Result<CheckedRunConfig> {
         let m = &self.methods[c.method_index];
         let mut t = self.base.clone();
         let what = || format!("cell {} ({})", c.index, c.id);
         let mut set =
             |k: &str, v: toml::Value| set_dotted(&mut t, k, v).map_err(|e| Error::invalid(what(), e));
-        for (k, v) in &m.set {
-            set(k, v.clone())?;
+        if with_set {
+            for (k, v) in &m.set {
+                set(k, v.clone())?;
+            }
         }
         set("env.name", toml::Value::String(c.env.clone()))?;
         set("loop.method", toml::Value::String(m.method.name().into()))?;
@@ -180,9 +188,13 @@ impl Sweep {
                 Error::Invalid { what, .. } | Error::Context { what, .. } => what.as_str(),
                 _ => "",
             };
+            let from_set = with_set
+                && !m.set.is_empty()
+                && (m.set.iter().any(|(k, _)| key.starts_with(k.as_str()))
+                    || self.cell_config_with(c, false).is_ok());
             let key = if key.starts_with("env.name") {
                 "sweep.envs".to_string()
-            } else if !m.set.is_empty() && m.set.iter().any(|(k, _)| key.starts_with(k.as_str())) {
+            } else if from_set {
                 format!("sweep.methods[{}] ({})", c.method_index, m.name)
             } else if key.starts_with("init.method") {
                 "sweep.inits".to_string()
@@ -264,5 +276,80 @@ mod tests {
         assert_eq!(cfg.cfg.model.members, 3);
         assert_eq!(cfg.cfg.seed, q.cells[1].seed);
         assert_eq!(cfg.cfg.init.method, "random-actions");
+    }
+
+    #[test]
+    fn methods_default_keeps_cells_and_model_free_entries_add_one_cell_per_repetition() {
+        let plain = sweep("episodes = [5, 10]\nrepetitions = 2\n\"model.members\" = [2, 3]\n");
+        let explicit = sweep(
+            "episodes = [5, 10]\nrepetitions = 2\n\"model.members\" = [2, 3]\nmethods = [\"model\"]\n",
+        );
+        assert_eq!(plain.cells, explicit.cells, "ids, seeds and order");
+        for c in &plain.cells {
+            assert_eq!(
+                plain.cell_config(c).unwrap(),
+                explicit.cell_config(c).unwrap()
+            );
+            assert_eq!(cell_identity(&plain, c).unwrap(), cell_identity(&explicit, c).unwrap());
+        }
+        let m = sweep(
+            "episodes = [5, 10]\nrepetitions = 2\n\"model.members\" = [2, 3]\n\
+             methods = [\"model\", \"random-policies\", { name = \"ns-10-20\", method = \"real-ns\", \
+             set = { \"ns.mu\" = 10, \"ns.lambda\" = 20, \"loop.real_budget\" = 300 } }]\n",
+        );
+        // Model cells first, unchanged; then 2 repetitions of each model-free entry.
+        assert_eq!(m.cells.len(), plain.cells.len() + 4);
+        assert_eq!(&m.cells[..plain.cells.len()], &plain.cells[..]);
+        let free: Vec<&Cell> = m.cells[plain.cells.len()..].iter().collect();
+        let ids: Vec<&str> = free.iter().map(|c| c.id.as_str()).collect();
+        assert_eq!(
+            ids,
+            [
+                "redundant_arm-random-policies-r0",
+                "redundant_arm-random-policies-r1",
+                "redundant_arm-ns-10-20-r0",
+                "redundant_arm-ns-10-20-r1"
+            ]
+        );
+        let cfg = m.cell_config(free[2]).unwrap().cfg;
+        assert_eq!(cfg.loop_.method, crate::experiment::Method::RealNs);
+        assert_eq!((cfg.ns.mu, cfg.ns.lambda, cfg.loop_.real_budget), (10, 20, Some(300)));
+        // The swept model key does not apply to model-free cells: the base's value.
+        assert_eq!(cfg.model.members, crate::model::TrainConfig::default().members);
+        assert_eq!(free[2].repetition, 0);
+        let seeds: BTreeSet<u64> = m.cells.iter().map(|c| c.seed).collect();
+        assert_eq!(seeds.len(), m.cells.len(), "distinct seeds");
+        // A second model entry is named in its cells' ids and coordinates.
+        let two = sweep(
+            "methods = [\"model\", { name = \"warm\", method = \"model\", set = { \"loop.warm_start\" = true } }]\n",
+        );
+        assert_eq!(two.cells.len(), 4);
+        assert_eq!(two.cells[2].id, "redundant_arm-warm-random-actions-e10-r0");
+        assert_ne!(two.cells[2].seed, two.cells[0].seed);
+        assert!(two.cell_config(&two.cells[2]).unwrap().cfg.loop_.warm_start);
+        assert!(!two.cell_config(&two.cells[0]).unwrap().cfg.loop_.warm_start);
+    }
+
+    #[test]
+    fn bad_method_entries_name_the_key() {
+        let err = |extra: &str| {
+            Sweep::from_toml(&format!("{BASE}{extra}"), Path::new("."))
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err("methods = [{ method = \"real-ns\", set = { \"ns.muu\" = 3 } }]\n");
+        assert!(e.contains("sweep.methods[0] (real-ns): set.\"ns.muu\""), "{e}");
+        let e = err("methods = [\"model\", \"real\"]\n");
+        assert!(e.contains("sweep.methods[1]") && e.contains("'real'"), "{e}");
+        let e = err("methods = [\"real-ns\", \"real-ns\"]\n");
+        assert!(e.contains("twice"), "{e}");
+        let e = err("methods = [{ method = \"random-policies\", set = { \"loop.method\" = \"model\" } }]\n");
+        assert!(e.contains("set.\"loop.method\""), "{e}");
+        let e = err("\"model.members\" = [2]\nmethods = [{ name = \"m\", method = \"model\", set = { \"model.members\" = 3 } }]\n");
+        assert!(e.contains("is swept"), "{e}");
+        let e = err("methods = [{ name = \"m\", method = \"model\", set = { \"model.hidden\" = [0] } }]\n");
+        assert!(e.starts_with("sweep.methods[0] (m)"), "{e}");
+        let e = err("methods = [{ method = \"real-ns\", set = { \"loop.real_budget\" = 2 } }]\n");
+        assert!(e.starts_with("sweep.methods[0] (real-ns)") && e.contains("ns.mu"), "{e}");
     }
 }

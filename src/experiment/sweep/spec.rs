@@ -154,6 +154,7 @@ impl Sweep {
         };
         Self::from_toml(&text, dir).map_err(|e| match e {
             Error::Invalid { what, msg } => Error::bad_file(path, format!("{what}: {msg}")),
+            e @ Error::Context { .. } => Error::context(path.display().to_string(), e),
             other => other,
         })
     }
