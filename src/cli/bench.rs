@@ -182,7 +182,49 @@ fn bench_env(repeats: usize) -> Result<Vec<Line>> {
             "steps/s",
         ));
     }
+    out.push(Line::num(
+        "ball_in_cup.env_steps_per_s_open_loop".into(),
+        bench_bic_open_loop(repeats)?,
+        "steps/s",
+    ));
     Ok(out)
+}
+
+/// Ball in cup stepped open loop as the MuJoCo peer (`../shared/peers/mujoco_bic_bench.py`)
+/// steps it: 64 episodes of fixed action sequences, uniform in [-1, 1]^3 and held for 5 env steps,
+/// from rest; no controller. The median of `repeats` env-steps-per-second figures, one core.
+fn bench_bic_open_loop(repeats: usize) -> Result<f64> {
+    let e = env::make("ball_in_cup")?;
+    let (h, o, ad) = (e.horizon(), e.obs_dim(), e.act_dim());
+    let n_seq = 64;
+    let mut r = rng::rng(0);
+    let mut seqs = vec![0.0; n_seq * h * ad];
+    for t0 in (0..n_seq * h).step_by(5) {
+        let a: Vec<f64> = (0..ad).map(|_| r.random_range(-1.0..1.0)).collect();
+        for t in t0..(t0 + 5).min(n_seq * h) {
+            seqs[t * ad..(t + 1) * ad].copy_from_slice(&a);
+        }
+    }
+    let mut states = vec![0.0; (h + 1) * o];
+    let mut actions = vec![0.0; h * ad];
+    let mut rates = vec![];
+    for _ in 0..repeats {
+        let t0 = Instant::now();
+        let mut steps = 0usize;
+        let mut i = 0;
+        while steps < 200_000 || t0.elapsed().as_secs_f64() < 0.3 {
+            let seq = &seqs[(i % n_seq) * h * ad..(i % n_seq + 1) * h * ad];
+            steps += policy::rollout::run_episode(
+                e.as_ref(),
+                |t, _, act| act.copy_from_slice(&seq[t * ad..(t + 1) * ad]),
+                &mut states,
+                &mut actions,
+            );
+            i += 1;
+        }
+        rates.push(steps as f64 / t0.elapsed().as_secs_f64());
+    }
+    Ok(median(&rates))
 }
 
 fn dims(name: &str) -> Result<(usize, usize)> {
