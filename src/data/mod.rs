@@ -51,11 +51,12 @@ impl Transitions {
         self.extend_with(tr, false);
     }
 
-    /// [`Transitions::extend_from`]; with `drop_early_end`, without the last transition of each
-    /// episode that ended before the horizon (for environments whose early ends are refused moves,
-    /// see [`Env::early_end_is_refusal`](crate::env::Env::early_end_is_refusal)). An episode left
-    /// empty is skipped.
-    pub fn extend_with(&mut self, tr: &Trajectories, drop_early_end: bool) {
+    /// [`Transitions::extend_from`]; with `drop_refused_end`, without the last transition of each
+    /// episode that ended before the horizon on a move the system refused outright (its next
+    /// observation equals its observation: the arm stayed where it was). A catch, or an arm move
+    /// refused only at its second substep, moved the state and stays. An episode left empty is
+    /// skipped.
+    pub fn extend_with(&mut self, tr: &Trajectories, drop_refused_end: bool) {
         assert_eq!((tr.obs_dim, tr.act_dim), (self.obs_dim, self.act_dim));
         let (o, a) = (self.obs_dim, self.act_dim);
         for i in 0..tr.n {
@@ -63,7 +64,11 @@ impl Transitions {
             let mut len = tr.lengths[i];
             let s = tr.states_of(i);
             let ac = tr.actions_of(i);
-            if drop_early_end && len > 0 && len < tr.horizon {
+            if drop_refused_end
+                && len > 0
+                && len < tr.horizon
+                && s[(len - 1) * o..len * o] == s[len * o..(len + 1) * o]
+            {
                 len -= 1;
                 if len == 0 {
                     continue;
@@ -283,23 +288,33 @@ mod tests {
     use super::*;
 
     #[test]
-    fn early_ends_are_dropped_and_nothing_else() {
+    fn refused_ends_are_dropped_and_nothing_else() {
         let arm = crate::env::make("redundant_arm").unwrap();
         let init = crate::init::make("random-policies", &crate::init::InitParams::default()).unwrap();
-        let tr = init.gather(arm.as_ref(), 30, 4).unwrap();
-        let h = tr.horizon;
-        let early = tr.lengths.iter().filter(|&&l| l < h).count();
-        assert!(early > 1, "{early} of {} ended early", tr.n);
-        let (o, a) = (tr.obs_dim, tr.act_dim);
+        let tr = init.gather(arm.as_ref(), 40, 4).unwrap();
+        let (h, o, a) = (tr.horizon, tr.obs_dim, tr.act_dim);
+        let w = (h + 1) * o;
+        let stayed = |i: usize| {
+            let l = tr.lengths[i];
+            l < h
+                && tr.states[i * w + (l - 1) * o..i * w + l * o]
+                    == tr.states[i * w + l * o..i * w + (l + 1) * o]
+        };
+        let refused = (0..tr.n).filter(|&i| stayed(i)).count();
+        let moved_early = (0..tr.n).filter(|&i| tr.lengths[i] < h && !stayed(i)).count();
+        assert!(
+            refused > 0 && moved_early > 0,
+            "{refused} refused, {moved_early} half-moved"
+        );
         let mut all = Transitions::new(o, a);
         all.extend_from(&tr);
         let mut kept = Transitions::new(o, a);
         kept.extend_with(&tr, true);
-        assert_eq!(all.len() - kept.len(), early, "one transition per early end");
+        assert_eq!(all.len() - kept.len(), refused, "one transition per refused end");
         let mut at = 0;
         for (i, &l) in kept.lengths.iter().enumerate() {
             let l = l as usize;
-            assert_eq!(l, if tr.lengths[i] < h { tr.lengths[i] - 1 } else { h });
+            assert_eq!(l, tr.lengths[i] - usize::from(stayed(i)));
             assert_eq!(kept.obs[at * o..(at + l) * o], tr.states_of(i)[..l * o]);
             assert_eq!(
                 kept.next_obs[at * o..(at + l) * o],
@@ -307,12 +322,5 @@ mod tests {
             );
             at += l;
         }
-        // Full-horizon episodes keep every transition.
-        let full = tr.lengths.iter().filter(|&&l| l == h).count();
-        let kept_full: usize = (0..tr.n)
-            .filter(|&i| tr.lengths[i] == h)
-            .map(|i| kept.lengths[i] as usize)
-            .sum();
-        assert_eq!(kept_full, full * h);
     }
 }

@@ -42,13 +42,6 @@ pub trait Env: Send + Sync {
     }
     /// A fresh episode; call [`Episode::reset`] before stepping it.
     fn episode(&self) -> Box<dyn Episode + '_>;
-    /// Whether an episode that ends before the horizon always ends on a refused move (the arm),
-    /// rather than on reaching something (a ball-in-cup catch). Such a last transition shows the
-    /// termination rule, not the dynamics: `loop.drop_refused_end` leaves it out of the training
-    /// data. Default: false.
-    fn early_end_is_refusal(&self) -> bool {
-        false
-    }
     /// Whether the move from observation `prev` to `next` would end an episode of the real system,
     /// as far as observations can tell. Lets a rollout on a learned model stop where the real
     /// system would. Default: never.

@@ -521,10 +521,6 @@ impl Env for RedundantArm {
                 .map(|_| super::End::Refused)
         })
     }
-    /// Every early end is an illegal move (speed, arena, walls, self-collision).
-    fn early_end_is_refusal(&self) -> bool {
-        true
-    }
     /// The end effector becomes the forward kinematics of the predicted joint angles.
     fn project_predicted(&self, obs: &mut [f64]) {
         let n = self.n;

@@ -155,10 +155,10 @@ pub struct LoopSection {
     /// `imagine` only: correct each predicted descriptor by the model's error on the real
     /// controller its lineage started from (`model(child) + real(ancestor) − model(ancestor)`).
     pub anchor: bool,
-    /// Leave out of the training data the last transition of an episode that ended on a refused
-    /// move before the horizon (the arm's early ends; ball in cup's are catches and stay): it
-    /// shows the termination rule, which the search applies itself (`model_termination`), not
-    /// the dynamics.
+    /// Leave out of the training data the last transition of an episode that ended before the
+    /// horizon on a move refused outright (next observation = observation: the arm stayed where
+    /// it was): it shows the termination rule, which the search applies itself
+    /// (`model_termination`), not the dynamics. Catches and half-done moves stay.
     pub drop_refused_end: bool,
     /// Retrain every this many iterations (1: after every iteration).
     pub retrain_every: usize,
