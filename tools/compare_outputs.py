@@ -5,7 +5,7 @@
 
 Run folders: every field of REF's summary.json, every array of its archive.npz, data.npz and
 model_archive.npz, and every metrics.jsonl field but the wall-clock ones must be equal (bit for
-bit; NaN equals NaN) in NEW. Sweep folders: every column of REF's results.csv must hold the same
+bit; NaN equals NaN; same dtype and JSON type) in NEW. Sweep folders: every column of REF's results.csv must hold the same
 values in NEW (columns NEW adds are ignored; wall-clock columns are skipped). New fields, arrays
 and columns are allowed. Exits 1 on the first difference list.
 """
@@ -19,6 +19,9 @@ import numpy as np
 
 
 def same(a, b):
+    # A field that changed type (1 → 1.0, true → 1) is a difference too.
+    if type(a) is not type(b):
+        return False
     if isinstance(a, float) and isinstance(b, float):
         return a == b or (math.isnan(a) and math.isnan(b))
     if isinstance(a, dict) and isinstance(b, dict):
@@ -45,6 +48,8 @@ def compare_run(ref, new, bad):
         for k in a.files:
             if k not in b.files:
                 bad.append(f"{name}: array {k} missing")
+            elif a[k].dtype != b[k].dtype:
+                bad.append(f"{name}: array {k} is {b[k].dtype}, was {a[k].dtype}")
             elif a[k].shape != b[k].shape or not np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"):
                 bad.append(f"{name}: array {k} differs")
     m_ref = [json.loads(l) for l in (ref / "metrics.jsonl").read_text().splitlines() if l.strip()]
