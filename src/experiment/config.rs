@@ -229,12 +229,10 @@ impl RunConfig {
         let mut cfg = Self::from_toml(&text).map_err(|msg| Error::bad_file(path, msg))?;
         if !sets.is_empty() {
             let mut t: toml::Table = toml::from_str(&text).map_err(|e| Error::bad_file(path, e.message()))?;
-            for set in sets {
-                let key = apply_set(&mut t, set)?;
-                cfg = toml::Value::Table(t.clone())
-                    .try_into()
-                    .map_err(|e: toml::de::Error| Error::invalid(format!("--set {key}"), e.message()))?;
-            }
+            apply_sets(&mut t, sets)?;
+            cfg = toml::Value::Table(t)
+                .try_into()
+                .map_err(|e: toml::de::Error| Error::bad_file(path, e.message()))?;
         }
         if let Some(t) = &cfg.eval.test
             && t.is_relative()
@@ -379,6 +377,21 @@ pub fn set_dotted(t: &mut toml::Table, key: &str, v: toml::Value) -> std::result
         cur = e.as_table_mut().ok_or_else(|| format!("'{p}' is not a table"))?;
     }
     cur.insert(parts[parts.len() - 1].to_string(), v);
+    Ok(())
+}
+
+/// Applies the `--set` overrides `sets` to a configuration table in order, each validated as
+/// the file is (a sweep file's `[sweep]` table aside): an unknown key or a bad value is an error
+/// naming the `--set` that made it.
+pub fn apply_sets(t: &mut toml::Table, sets: &[String]) -> Result<()> {
+    for set in sets {
+        let key = apply_set(t, set)?;
+        let mut run = t.clone();
+        run.remove("sweep");
+        toml::Value::Table(run)
+            .try_into::<RunConfig>()
+            .map_err(|e| Error::invalid(format!("--set {key}"), e.message()))?;
+    }
     Ok(())
 }
 

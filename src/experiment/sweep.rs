@@ -41,7 +41,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::config::{CheckedRunConfig, RunConfig, apply_set, set_dotted};
+use super::config::{CheckedRunConfig, RunConfig, apply_sets, set_dotted};
 use crate::data::npz::{Array, Npz, write_atomic, write_npz};
 use crate::data::{TestTrajectories, Transitions, trajectory_arrays};
 use crate::env::Env;
@@ -211,9 +211,7 @@ impl Sweep {
             text
         } else {
             let mut t: toml::Table = toml::from_str(&text).map_err(|e| Error::bad_file(path, e.message()))?;
-            for set in sets {
-                apply_set(&mut t, set)?;
-            }
+            apply_sets(&mut t, sets)?;
             toml::to_string(&t).map_err(|e| Error::invalid("--set", e.to_string()))?
         };
         Self::from_toml(&text, dir).map_err(|e| match e {
