@@ -10,13 +10,13 @@
 //! 50, 100, 200, 500, 1,000, 2,000, 5,000 and 10,000 evaluations.
 
 use mbns::eval::coverage::CoverageCurve;
-use mbns::init::{InitParams, make as make_init};
+use mbns::init::make as make_init;
 use mbns::ns::{AddStrategy, EnvEvaluator, NsConfig, run};
 use std::io::Write;
 
 fn method_bds(env: &dyn mbns::env::Env, method: &str, evals: usize, seed: u64) -> anyhow::Result<Vec<f64>> {
     if method == "random-policies" {
-        let init = make_init("random-policies", &InitParams::default())?;
+        let init = make_init("random-policies")?;
         return Ok(init.gather(env, evals, seed)?.bd);
     }
     let parts: Vec<&str> = method.split(':').collect();

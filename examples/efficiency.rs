@@ -259,7 +259,7 @@ impl HistEval<'_> {
 
 /// Model accuracy on fresh random policies: descriptor error, and how well episode ends match.
 fn diag(env: &dyn Env, ev: &HistEval, seed: u64) -> anyhow::Result<()> {
-    let init = mbns::init::make("random-policies", &mbns::init::InitParams::default())?;
+    let init = mbns::init::make("random-policies")?;
     let real = init.gather(env, 200, derive_seed(seed, 99))?;
     let (bd, len) = ev.rollout(&real.params, None);
     let d = env.bd_dim();
@@ -318,7 +318,7 @@ fn main() -> anyhow::Result<()> {
     let env = mbns::env::make(&o.env)?;
     let env = env.as_ref();
     let (obs, act, d) = (env.obs_dim(), env.act_dim(), env.bd_dim());
-    let init = mbns::init::make(&o.init, &mbns::init::InitParams::default())?;
+    let init = mbns::init::make(&o.init)?;
     let boot = init.gather(env, o.episodes, derive_seed(o.seed, 1))?;
     let ax = if o.history { act + obs } else { act };
     let mut data = mbns::data::Transitions::new(obs, ax);

@@ -191,6 +191,8 @@ fn sweep_bad_sets_name_the_key_and_create_nothing() {
         ("sweep.episodes=[0]", "sweep.episodes"),
         ("model.bogus_key=1", "bogus_key"),
         ("ns.mu=many", "mu"),
+        // An option of none of the sweep's initializers (random-actions, random-policies).
+        ("init.options.beta=2.0", "init.options.beta"),
         ("seed", "--set 'seed'"),
         ("sweep..envs=[]", "sweep..envs"),
     ];

@@ -3,7 +3,7 @@
 //! curve of the real evaluations they lead to.
 
 use mbns::eval::coverage::CoverageCurve;
-use mbns::init::{InitParams, make};
+use mbns::init::make;
 use mbns::model::ModelEvaluator;
 use mbns::model::{Propagation, TrainConfig, train};
 use mbns::ns::Mutation;
@@ -16,10 +16,7 @@ use mbns::policy::rollout;
 fn iteration() -> (Vec<f64>, Vec<usize>, CoverageCurve) {
     let env = mbns::env::make("redundant_arm").unwrap();
     let env = env.as_ref();
-    let boot = make("random-policies", &InitParams::default())
-        .unwrap()
-        .gather(env, 8, 11)
-        .unwrap();
+    let boot = make("random-policies").unwrap().gather(env, 8, 11).unwrap();
     let mut data = mbns::data::Transitions::new(env.obs_dim(), env.act_dim());
     data.extend_from(&boot);
     let cfg = TrainConfig {

@@ -45,7 +45,7 @@ fn seeds() -> Seeds {
 
     // A tiny model trained on a few transitions of the arm.
     let env = mbns::env::make("redundant_arm").unwrap();
-    let init = mbns::init::make("random-actions", &Default::default()).unwrap();
+    let init = mbns::init::make("random-actions").unwrap();
     let tr = init.gather(env.as_ref(), 2, 0).unwrap();
     let mut data = mbns::data::Transitions::new(env.obs_dim(), env.act_dim());
     data.extend_from(&tr);
@@ -71,7 +71,7 @@ fn seeds() -> Seeds {
     EnsembleModel::load(&mp).unwrap();
 
     let toml = vec![
-        b"seed = 3\n[env]\nname = \"redundant_arm\"\n[init]\nmethod = \"rarph\"\nepisodes = 10\n[init.options]\nbeta = 1.5\n[model]\nmembers = 2\nhidden = [8, 8]\nweight_decay = [0.0, 0.0, 0.0]\n[ns]\nmu = 10\nlambda = 20\n[ns.mutation]\nkind = \"polynomial\"\neta = 20\nindpb = 0.2\n".to_vec(),
+        b"seed = 3\n[env]\nname = \"redundant_arm\"\n[init]\nmethod = \"rarph\"\nepisodes = 10\n[init.options]\nrarph_fraction = 0.25\n[model]\nmembers = 2\nhidden = [8, 8]\nweight_decay = [0.0, 0.0, 0.0]\n[ns]\nmu = 10\nlambda = 20\n[ns.mutation]\nkind = \"polynomial\"\neta = 20\nindpb = 0.2\n".to_vec(),
         RunConfig::default().to_toml().into_bytes(),
     ];
     Seeds {

@@ -676,9 +676,15 @@ fn defect08_a_sub_table_field_can_be_set_alone() {
 #[test]
 fn defect12_keys_and_env_names_are_reported_as_given() {
     use mbns::experiment::config::RunConfig;
-    let c = RunConfig::from_toml("[init.options]\nbeta = inf\n").unwrap();
+    let c = RunConfig::from_toml("[init]\nmethod = \"colored-noise\"\n[init.options]\nbeta = inf\n").unwrap();
     let e = c.check().unwrap_err().to_string();
     assert!(e.starts_with("init.options.beta:"), "{e}");
+    // An option of another initializer is named too, with whose it is.
+    let e = RunConfig::from_toml("[init.options]\nbeta = 2.0\n").unwrap_err();
+    assert!(
+        e.contains("init.options.beta: not an option of random-actions") && e.contains("colored-noise"),
+        "{e}"
+    );
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("d.npz");
     ok(&mbns(&[

@@ -5,7 +5,7 @@ use mbns::model::{Propagation, Propagator, TrainConfig, train};
 
 fn gather(episodes: usize, seed: u64) -> Transitions {
     let env = mbns::env::make("redundant_arm").unwrap();
-    let init = mbns::init::make("random-actions", &Default::default()).unwrap();
+    let init = mbns::init::make("random-actions").unwrap();
     let tr = init.gather(env.as_ref(), episodes, seed).unwrap();
     let mut d = Transitions::new(env.obs_dim(), env.act_dim());
     d.extend_from(&tr);

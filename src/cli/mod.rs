@@ -290,8 +290,9 @@ fn rollout(a: RolloutArgs, quiet: bool) -> Result<()> {
 fn gather(a: GatherArgs, quiet: bool) -> Result<()> {
     check_out_file(&a.out)?;
     let env = env::make(&a.env)?;
-    let params: crate::init::InitParams = parse_opts("init", &a.opts)?;
-    let init = crate::init::make(&a.init, &params)?;
+    let opts: toml::Table = parse_opts("init", &a.opts)?;
+    let method = crate::init::InitMethod::from_parts(&a.init, &opts)?;
+    let init = method.build()?;
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -308,7 +309,10 @@ fn gather(a: GatherArgs, quiet: bool) -> Result<()> {
     arrays.push(("method", Array::string(&a.init)));
     arrays.push(("seed", Array::scalar_i64(a.seed as i64)));
     arrays.push(("env", Array::string(env.name())));
-    arrays.push(("init_options", Array::string(&serde_json::to_string(&params)?)));
+    arrays.push((
+        "init_options",
+        Array::string(&serde_json::to_string(&method.options_table())?),
+    ));
     data::npz::write_npz(&a.out, &arrays)?;
     if !quiet {
         eprintln!(

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::init::InitParams;
+use crate::init::InitMethod;
 use crate::model::{Propagation, TrainConfig};
 use crate::ns::NsConfig;
 use crate::{Error, Result};
@@ -46,25 +46,72 @@ impl Default for EnvSection {
     }
 }
 
-/// `[init]`: how the first model's data is gathered.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+/// `[init]`: how the first model's data is gathered. In TOML, `method = "<name>"` with the
+/// method's own options in `[init.options]` (an option of another method is an error).
+#[derive(Debug, Clone, PartialEq)]
 pub struct InitSection {
-    /// random-actions, random-policies, rarph, brownian, colored-noise, levy.
-    pub method: String,
+    /// The initializer and its options (`method`, `[init.options]`).
+    pub method: InitMethod,
     /// Episodes of real data (counted as real evaluations).
     pub episodes: usize,
-    /// The initializer's parameters (`[init.options]`).
-    pub options: InitParams,
 }
 
 impl Default for InitSection {
     fn default() -> Self {
         Self {
-            method: "random-actions".into(),
+            method: InitMethod::default(),
             episodes: 10,
-            options: InitParams::default(),
         }
+    }
+}
+
+/// `[init]` as written: the method's name and its options as a table.
+#[derive(Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct InitToml {
+    method: String,
+    episodes: usize,
+    options: toml::Table,
+}
+
+impl Default for InitToml {
+    fn default() -> Self {
+        let d = InitSection::default();
+        Self {
+            method: d.method.name().into(),
+            episodes: d.episodes,
+            options: toml::Table::new(),
+        }
+    }
+}
+
+impl Serialize for InitSection {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        InitToml {
+            method: self.method.name().into(),
+            episodes: self.episodes,
+            options: self.method.options_table(),
+        }
+        .serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for InitSection {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let raw = InitToml::deserialize(d)?;
+        let method = InitMethod::from_parts(&raw.method, &raw.options).map_err(|e| {
+            serde::de::Error::custom(match e {
+                // Keys in this file's terms: `init.options.beta`.
+                Error::Invalid { what, msg } => {
+                    format!("{}: {msg}", what.replacen("init.", "init.options.", 1))
+                }
+                e => format!("init.method: {e}"),
+            })
+        })?;
+        Ok(Self {
+            method,
+            episodes: raw.episodes,
+        })
     }
 }
 
@@ -274,12 +321,10 @@ impl RunConfig {
     pub fn check(&self) -> Result<CheckedRunConfig> {
         let env = crate::env::make(&self.env.name).map_err(|e| Error::context("env.name", e))?;
         // Option errors name their key in this file's terms (`init.options.beta`), not the method.
-        self.init.options.check().map_err(|e| match e {
+        self.init.method.check().map_err(|e| match e {
             Error::Invalid { what, msg } => Error::invalid(what.replacen("init.", "init.options.", 1), msg),
             e => e,
         })?;
-        crate::init::make(&self.init.method, &self.init.options)
-            .map_err(|e| Error::context("init.method", e))?;
         if self.init.episodes == 0 {
             return Err(Error::invalid("init.episodes", "must be at least 1"));
         }
@@ -380,6 +425,37 @@ pub fn set_dotted(t: &mut toml::Table, key: &str, v: toml::Value) -> std::result
     Ok(())
 }
 
+/// `t` with `[init.options]` cut to the options of `t`'s `init.method` (its default when unset):
+/// a sweep's base holds the options of all its `inits`, and each cell keeps its own method's.
+/// Keys that are no initializer's option stay, for the parse to refuse them by name.
+pub fn own_init_options(mut t: toml::Table) -> toml::Table {
+    let Some(toml::Value::Table(init)) = t.get_mut("init") else {
+        return t;
+    };
+    let name = match init.get("method") {
+        Some(toml::Value::String(m)) => m.clone(),
+        _ => InitMethod::default().name().to_string(),
+    };
+    let Some(own) = crate::init::REGISTRY
+        .iter()
+        .find(|e| e.name == name)
+        .map(|e| (e.default)().options_table())
+    else {
+        return t;
+    };
+    if let Some(toml::Value::Table(opts)) = init.get_mut("options") {
+        opts.retain(|k, _| own.contains_key(k) || !is_init_option(k));
+    }
+    t
+}
+
+/// Whether `key` is an option of some initializer.
+pub fn is_init_option(key: &str) -> bool {
+    crate::init::REGISTRY
+        .iter()
+        .any(|e| (e.default)().options_table().contains_key(key))
+}
+
 /// Applies the `--set` overrides `sets` to a configuration table in order, each validated as
 /// the file is (a sweep file's `[sweep]` table aside): an unknown key or a bad value is an error
 /// naming the `--set` that made it.
@@ -387,10 +463,16 @@ pub fn apply_sets(t: &mut toml::Table, sets: &[String]) -> Result<()> {
     for set in sets {
         let key = apply_set(t, set)?;
         let mut run = t.clone();
-        run.remove("sweep");
-        toml::Value::Table(run)
-            .try_into::<RunConfig>()
-            .map_err(|e| Error::invalid(format!("--set {key}"), e.message()))?;
+        // A sweep file's base is a run configuration once its own `[sweep]` table is aside.
+        if run.remove("sweep").is_some() {
+            run = own_init_options(run);
+        }
+        toml::Value::Table(run).try_into::<RunConfig>().map_err(|e| {
+            // Errors of `[init]` already name their key.
+            let m = e.message();
+            let m = m.strip_prefix(&format!("{key}: ")).unwrap_or(m);
+            Error::invalid(format!("--set {key}"), m)
+        })?;
     }
     Ok(())
 }
@@ -443,7 +525,7 @@ pub fn annotated(cfg: &RunConfig) -> String {
                 "# The initializer that gathers the first model's data; episodes count as real evaluations.",
             ),
             "[init.options]" => Some(
-                "# Initializer parameters: repeat (random actions hold), rarph_fraction, beta (coloured noise), ...",
+                "# The method's own options (`mbns gather --opt` takes the same keys); another method's is an error.",
             ),
             "[model]" => Some("# The probabilistic ensemble and its training (protocol.md defaults)."),
             "[ns]" => Some(

@@ -41,7 +41,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::config::{CheckedRunConfig, RunConfig, apply_sets, set_dotted};
+use super::config::{CheckedRunConfig, RunConfig, apply_sets, own_init_options, set_dotted};
 use crate::data::npz::{Array, Npz, write_atomic, write_npz};
 use crate::data::{TestTrajectories, Transitions, trajectory_arrays};
 use crate::env::Env;
@@ -246,7 +246,7 @@ impl Sweep {
                 .to_string();
         }
         // The base must be a valid run configuration by itself.
-        let base_cfg: RunConfig = toml::Value::Table(base.clone())
+        let base_cfg: RunConfig = toml::Value::Table(own_init_options(base.clone()))
             .try_into()
             .map_err(|e: toml::de::Error| Error::invalid("base configuration", e.message()))?;
         let seed = base_cfg.seed;
@@ -258,7 +258,7 @@ impl Sweep {
         };
         let inits = match get("inits") {
             Some(v) => strings("sweep.inits", v)?,
-            None => vec![base_cfg.init.method.clone()],
+            None => vec![base_cfg.init.method.name().to_string()],
         };
         let episodes = match get("episodes") {
             Some(v) => {
@@ -279,6 +279,29 @@ impl Sweep {
             }
             None => vec![base_cfg.init.episodes],
         };
+        for m in &inits {
+            crate::init::InitMethod::from_parts(m, &toml::Table::new())
+                .map_err(|e| Error::invalid("sweep.inits", e.to_string()))?;
+        }
+        // `[init.options]` may hold the options of any of the inits (each cell keeps its own).
+        if let Some(opts) = base
+            .get("init")
+            .and_then(|i| i.get("options"))
+            .and_then(|o| o.as_table())
+        {
+            for k in opts.keys() {
+                let ok = inits.iter().any(|m| {
+                    crate::init::InitMethod::from_parts(m, &toml::Table::new())
+                        .is_ok_and(|d| d.options_table().contains_key(k))
+                });
+                if !ok {
+                    return Err(Error::invalid(
+                        format!("init.options.{k}"),
+                        format!("not an option of the sweep's initializers ({})", inits.join(", ")),
+                    ));
+                }
+            }
+        }
         for (what, list) in [("sweep.envs", &envs), ("sweep.inits", &inits)] {
             let set: BTreeSet<&String> = list.iter().collect();
             if set.len() != list.len() {
@@ -374,7 +397,7 @@ impl Sweep {
             for (i, val) in vals.iter().enumerate() {
                 let mut t = base.clone();
                 set_dotted(&mut t, &k, val.clone()).map_err(|m| Error::invalid(&what, m))?;
-                let cfg: RunConfig = toml::Value::Table(t)
+                let cfg: RunConfig = toml::Value::Table(own_init_options(t))
                     .try_into()
                     .map_err(|e: toml::de::Error| Error::invalid(format!("{what}[{i}]"), e.message()))?;
                 cfg.check()
@@ -471,7 +494,7 @@ impl Sweep {
         for (k, v) in &c.extras {
             set(k, v.clone())?;
         }
-        let mut cfg: RunConfig = toml::Value::Table(t)
+        let mut cfg: RunConfig = toml::Value::Table(own_init_options(t))
             .try_into()
             .map_err(|e: toml::de::Error| Error::invalid(what(), e.message()))?;
         cfg.seed = c.seed;
@@ -739,7 +762,7 @@ pub fn make_test_trajectories(sw: &Sweep, env_name: &str) -> Result<Trajectories
     let mut t = sw.base.clone();
     set_dotted(&mut t, "env.name", toml::Value::String(env_name.into()))
         .map_err(|m| Error::invalid("env", m))?;
-    let cfg: RunConfig = toml::Value::Table(t)
+    let cfg: RunConfig = toml::Value::Table(own_init_options(t))
         .try_into()
         .map_err(|e: toml::de::Error| Error::invalid("base configuration", e.message()))?;
     let mut ns = cfg.ns.clone();
@@ -1160,7 +1183,7 @@ mod tests {
         let cfg = q.cell_config(&q.cells[1]).unwrap();
         assert_eq!(cfg.cfg.model.members, 3);
         assert_eq!(cfg.cfg.seed, q.cells[1].seed);
-        assert_eq!(cfg.cfg.init.method, "random-actions");
+        assert_eq!(cfg.cfg.init.method.name(), "random-actions");
     }
 
     #[test]

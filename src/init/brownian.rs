@@ -4,7 +4,9 @@
 
 use rand_distr::{Distribution, StandardNormal};
 
-use super::{InitParams, Initializer, open_loop};
+use serde::{Deserialize, Serialize};
+
+use super::{InitOptions, Initializer, in_range, open_loop};
 use crate::Result;
 use crate::env::Env;
 use crate::policy::Trajectories;
@@ -12,6 +14,30 @@ use crate::rng::Rng;
 
 /// Registry name.
 pub const NAME: &str = "brownian";
+
+/// `[init.options]` of Brownian actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Options {
+    /// Standard deviation (> 0) of the Gaussian increment of each step.
+    pub brownian_sigma: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options { brownian_sigma: 0.1 }
+    }
+}
+
+impl InitOptions for Options {
+    fn check(&self) -> Result<()> {
+        let s = self.brownian_sigma;
+        in_range("brownian_sigma", s, s > 0.0, "(0, inf)")
+    }
+    fn build(&self) -> Box<dyn Initializer> {
+        Box::new(Brownian::new(self))
+    }
+}
 
 /// Gaussian random-walk actions.
 #[derive(Debug, Clone)]
@@ -21,7 +47,7 @@ pub struct Brownian {
 
 impl Brownian {
     /// From the `brownian_sigma` parameter.
-    pub fn new(p: &InitParams) -> Self {
+    pub fn new(p: &Options) -> Self {
         Brownian {
             sigma: p.brownian_sigma,
         }

@@ -19,7 +19,9 @@ use rand_distr::{Distribution, StandardNormal};
 use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
-use super::{InitParams, Initializer, open_loop};
+use serde::{Deserialize, Serialize};
+
+use super::{InitOptions, Initializer, in_range, open_loop};
 use crate::env::Env;
 use crate::policy::Trajectories;
 use crate::rng::Rng;
@@ -27,6 +29,42 @@ use crate::{Error, Result};
 
 /// Registry name.
 pub const NAME: &str = "colored-noise";
+
+/// `[init.options]` of coloured-noise actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Options {
+    /// The spectrum exponent, power ∝ `1 / f^beta` (0 white, 1 pink, 2 red), in `[-2, 4]`.
+    pub beta: f64,
+    /// The unit-variance series is multiplied by this (> 0) before clipping.
+    pub colored_scale: f64,
+    /// Low-frequency cutoff in cycles per step, in `[0, 0.5]`; below it the spectrum is flat
+    /// (0 means `1 / horizon`, as in the `colorednoise` package).
+    pub colored_fmin: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            beta: 1.0,
+            colored_scale: 1.0,
+            colored_fmin: 0.0,
+        }
+    }
+}
+
+impl InitOptions for Options {
+    fn check(&self) -> Result<()> {
+        in_range("beta", self.beta, (-2.0..=4.0).contains(&self.beta), "[-2, 4]")?;
+        let sc = self.colored_scale;
+        in_range("colored_scale", sc, sc > 0.0, "(0, inf)")?;
+        let fm = self.colored_fmin;
+        in_range("colored_fmin", fm, (0.0..=0.5).contains(&fm), "[0, 0.5]")
+    }
+    fn build(&self) -> Box<dyn Initializer> {
+        Box::new(ColoredNoise::new(self))
+    }
+}
 
 /// Coloured-noise actions.
 #[derive(Debug, Clone)]
@@ -38,7 +76,7 @@ pub struct ColoredNoise {
 
 impl ColoredNoise {
     /// From the `beta`, `colored_scale` and `colored_fmin` parameters.
-    pub fn new(p: &InitParams) -> Self {
+    pub fn new(p: &Options) -> Self {
         ColoredNoise {
             beta: p.beta,
             scale: p.colored_scale,
@@ -349,10 +387,10 @@ mod tests {
     fn actions_correlate_more_as_beta_grows() {
         let env = env::make("redundant_arm_no_walls").unwrap();
         let lag1 = |beta: f64| {
-            let p = InitParams {
+            let p = Options {
                 beta,
                 colored_scale: 0.2,
-                ..InitParams::default()
+                ..Options::default()
             };
             let tr = ColoredNoise::new(&p).gather(env.as_ref(), 4, 8).unwrap();
             check_layout(env.as_ref(), &tr, 4);

@@ -9,7 +9,9 @@ use std::f64::consts::PI;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::brownian::walk;
-use super::{InitParams, Initializer, open_loop};
+use serde::{Deserialize, Serialize};
+
+use super::{InitOptions, Initializer, in_range, open_loop};
 use crate::Result;
 use crate::env::Env;
 use crate::policy::Trajectories;
@@ -17,6 +19,36 @@ use crate::rng::Rng;
 
 /// Registry name.
 pub const NAME: &str = "levy";
+
+/// `[init.options]` of Lévy-flight actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Options {
+    /// Stability index of the steps, in `(0, 2)` (Mantegna's algorithm).
+    pub levy_alpha: f64,
+    /// Scale (> 0) of the steps.
+    pub levy_scale: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            levy_alpha: 1.5,
+            levy_scale: 0.05,
+        }
+    }
+}
+
+impl InitOptions for Options {
+    fn check(&self) -> Result<()> {
+        let a = self.levy_alpha;
+        in_range("levy_alpha", a, a > 0.0 && a < 2.0, "(0, 2)")?;
+        in_range("levy_scale", self.levy_scale, self.levy_scale > 0.0, "(0, inf)")
+    }
+    fn build(&self) -> Box<dyn Initializer> {
+        Box::new(Levy::new(self))
+    }
+}
 
 /// Lévy-flight actions.
 #[derive(Debug, Clone)]
@@ -27,7 +59,7 @@ pub struct Levy {
 
 impl Levy {
     /// From the `levy_alpha` and `levy_scale` parameters.
-    pub fn new(p: &InitParams) -> Self {
+    pub fn new(p: &Options) -> Self {
         Levy {
             alpha: p.levy_alpha,
             scale: p.levy_scale,

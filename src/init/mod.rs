@@ -9,7 +9,12 @@
 //! run in parallel through the rollout helpers, so the result is the same for any number of
 //! threads, and the same seed gives identical trajectories.
 //!
-//! Adding a method: one file implementing [`Initializer`], one line in [`REGISTRY`].
+//! Configuration is typed: [`InitMethod`] is the closed set of methods, each variant holding
+//! its own options (`[init.options]` of a run, `--opt` of `mbns gather`), so an option of another
+//! method is an error naming it rather than a value silently ignored.
+//!
+//! Adding a method: one file (its `NAME`, an `Options` type implementing [`InitOptions`], the
+//! [`Initializer`]), one line in the [`registry!`] invocation below.
 
 pub mod brownian;
 pub mod colored_noise;
@@ -19,10 +24,11 @@ pub mod random_policies;
 pub mod rarph;
 
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 
 use crate::env::Env;
-use crate::policy::{PARAM_BOUNDS, Trajectories, rollout_actions};
+use crate::policy::{Trajectories, rollout_actions};
 use crate::rng::{Rng, task_rng};
 use crate::{Error, Result};
 
@@ -35,54 +41,15 @@ pub trait Initializer: Send + Sync {
     fn gather(&self, env: &dyn Env, episodes: usize, seed: u64) -> Result<Trajectories>;
 }
 
-/// Parameters of every initializer (each method reads the ones it needs).
-///
-/// Every field has a default, so a config file names only what it changes; unknown keys are
-/// rejected.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct InitParams {
-    /// Random actions: a new action every `repeat` steps, held for `repeat` steps (`R`, ≥ 1).
-    pub repeat: usize,
-    /// RARPH: the fraction of the budget run with random actions, in `[0, 1]`; the rest runs
-    /// random policies. The count is rounded half up, so an odd budget at 0.5 gives the extra
-    /// episode to random actions.
-    pub rarph_fraction: f64,
-    /// Random policies (and RARPH): every controller parameter is uniform in `[lo, hi]`.
-    pub policy_bounds: [f64; 2],
-    /// Coloured noise: the spectrum exponent, power ∝ `1 / f^beta` (0 white, 1 pink, 2 red),
-    /// in `[-2, 4]`.
-    pub beta: f64,
-    /// Coloured noise: the unit-variance series is multiplied by this (> 0) before clipping.
-    pub colored_scale: f64,
-    /// Coloured noise: low-frequency cutoff in cycles per step, in `[0, 0.5]`; below it the
-    /// spectrum is flat (0 means `1 / horizon`, as in the `colorednoise` package).
-    pub colored_fmin: f64,
-    /// Brownian actions: standard deviation (> 0) of the Gaussian increment of each step.
-    pub brownian_sigma: f64,
-    /// Lévy-flight actions: stability index of the steps, in `(0, 2)` (Mantegna's algorithm).
-    pub levy_alpha: f64,
-    /// Lévy-flight actions: scale (> 0) of the steps.
-    pub levy_scale: f64,
+/// The options of one initializer: serde with every field defaulted and unknown keys refused.
+pub trait InitOptions: Default + Clone + PartialEq + std::fmt::Debug + Serialize + DeserializeOwned {
+    /// Rejects out-of-range values, naming the key (`init.repeat`, ...).
+    fn check(&self) -> Result<()>;
+    /// The initializer (the options already checked).
+    fn build(&self) -> Box<dyn Initializer>;
 }
 
-impl Default for InitParams {
-    fn default() -> Self {
-        InitParams {
-            repeat: 5,
-            rarph_fraction: 0.5,
-            policy_bounds: PARAM_BOUNDS,
-            beta: 1.0,
-            colored_scale: 1.0,
-            colored_fmin: 0.0,
-            brownian_sigma: 0.1,
-            levy_alpha: 1.5,
-            levy_scale: 0.05,
-        }
-    }
-}
-
-fn in_range(what: &str, v: f64, ok: bool, range: &str) -> Result<()> {
+pub(crate) fn in_range(what: &str, v: f64, ok: bool, range: &str) -> Result<()> {
     if v.is_finite() && ok {
         Ok(())
     } else {
@@ -93,99 +60,167 @@ fn in_range(what: &str, v: f64, ok: bool, range: &str) -> Result<()> {
     }
 }
 
-impl InitParams {
-    /// Rejects out-of-range values, naming the offending key (`init.repeat`, ...).
-    pub fn check(&self) -> Result<()> {
-        if self.repeat == 0 {
-            return Err(Error::invalid("init.repeat", "must be at least 1"));
-        }
-        let f = self.rarph_fraction;
-        in_range("rarph_fraction", f, (0.0..=1.0).contains(&f), "[0, 1]")?;
-        let [lo, hi] = self.policy_bounds;
-        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-            return Err(Error::invalid(
-                "init.policy_bounds",
-                format!("[{lo}, {hi}] must be finite with lo < hi"),
-            ));
-        }
-        in_range("beta", self.beta, (-2.0..=4.0).contains(&self.beta), "[-2, 4]")?;
-        in_range(
-            "colored_scale",
-            self.colored_scale,
-            self.colored_scale > 0.0,
-            "(0, inf)",
-        )?;
-        let fm = self.colored_fmin;
-        in_range("colored_fmin", fm, (0.0..=0.5).contains(&fm), "[0, 0.5]")?;
-        let s = self.brownian_sigma;
-        in_range("brownian_sigma", s, s > 0.0, "(0, inf)")?;
-        let a = self.levy_alpha;
-        in_range("levy_alpha", a, a > 0.0 && a < 2.0, "(0, 2)")?;
-        in_range("levy_scale", self.levy_scale, self.levy_scale > 0.0, "(0, inf)")?;
-        Ok(())
+/// `repeat` (random actions, RARPH) is at least 1.
+pub(crate) fn check_repeat(repeat: usize) -> Result<()> {
+    if repeat == 0 {
+        return Err(Error::invalid("init.repeat", "must be at least 1"));
     }
+    Ok(())
 }
 
-/// A registry entry: name, one-line description, constructor (parameters already checked).
+/// `policy_bounds` (random policies, RARPH) are finite with `lo < hi`.
+pub(crate) fn check_policy_bounds([lo, hi]: [f64; 2]) -> Result<()> {
+    if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+        return Err(Error::invalid(
+            "init.policy_bounds",
+            format!("[{lo}, {hi}] must be finite with lo < hi"),
+        ));
+    }
+    Ok(())
+}
+
+/// A registry entry: name, one-line description, the method with its default options.
 pub struct InitEntry {
-    /// The name `make` and config files use.
+    /// The name config files and `mbns gather --init` use.
     pub name: &'static str,
     /// One line for `--help` and listings.
     pub about: &'static str,
-    /// The constructor; `make` checks the parameters before calling it.
-    pub make: fn(&InitParams) -> Box<dyn Initializer>,
+    /// The method with its default options.
+    pub default: fn() -> InitMethod,
 }
 
-/// Every initializer mbns knows, by name.
-pub const REGISTRY: &[InitEntry] = &[
-    InitEntry {
-        name: random_actions::NAME,
-        about: "uniform random actions, each held for `repeat` steps",
-        make: |p| Box::new(random_actions::RandomActions::new(p)),
-    },
-    InitEntry {
-        name: random_policies::NAME,
-        about: "random controllers (parameters uniform in policy_bounds), closed loop",
-        make: |p| Box::new(random_policies::RandomPolicies::new(p)),
-    },
-    InitEntry {
-        name: rarph::NAME,
-        about: "hybrid: rarph_fraction of the budget random actions, the rest random policies",
-        make: |p| Box::new(rarph::Rarph::new(p)),
-    },
-    InitEntry {
-        name: brownian::NAME,
-        about: "Brownian-motion actions (Gaussian random walk, clipped)",
-        make: |p| Box::new(brownian::Brownian::new(p)),
-    },
-    InitEntry {
-        name: colored_noise::NAME,
-        about: "coloured-noise actions, power spectrum 1/f^beta per action dimension",
-        make: |p| Box::new(colored_noise::ColoredNoise::new(p)),
-    },
-    InitEntry {
-        name: levy::NAME,
-        about: "Lévy-flight actions (heavy-tailed random walk, Mantegna's algorithm)",
-        make: |p| Box::new(levy::Levy::new(p)),
-    },
-];
+/// Options as a TOML table (every key, defaults included).
+fn table_of<O: Serialize>(o: &O) -> toml::Table {
+    match toml::Value::try_from(o) {
+        Ok(toml::Value::Table(t)) => t,
+        // Options are structs of numbers: always a table.
+        _ => toml::Table::new(),
+    }
+}
+
+/// `O` from the table `t` of `method`'s options; errors name the key (`init.<key>`): one that is
+/// not an option of `method` (and whose it is), or the one whose value has the wrong type.
+fn options_from<O: InitOptions>(method: &str, t: &toml::Table) -> Result<O> {
+    let known = table_of(&O::default());
+    if let Some(k) = t.keys().find(|k| !known.contains_key(*k)) {
+        let own = known.keys().map(String::as_str).collect::<Vec<_>>().join(", ");
+        let whose: Vec<&str> = REGISTRY
+            .iter()
+            .filter(|e| (e.default)().options_table().contains_key(k))
+            .map(|e| e.name)
+            .collect();
+        let hint = if whose.is_empty() {
+            String::new()
+        } else {
+            format!("; it is an option of {}", whose.join(", "))
+        };
+        return Err(Error::invalid(
+            format!("init.{k}"),
+            format!("not an option of {method} (its options: {own}){hint}"),
+        ));
+    }
+    toml::Value::Table(t.clone()).try_into::<O>().map_err(|e| {
+        // The message does not say which key: the first that fails on its own.
+        let key = t
+            .iter()
+            .find(|(k, v)| {
+                let one: toml::Table = [((*k).clone(), (*v).clone())].into_iter().collect();
+                toml::Value::Table(one).try_into::<O>().is_err()
+            })
+            .map_or("options", |(k, _)| k.as_str());
+        Error::invalid(format!("init.{key}"), e.message().trim())
+    })
+}
+
+/// Declares [`InitMethod`] and [`REGISTRY`]: one line per method, `Variant: module, "about"`,
+/// the module defining `NAME`, `Options` and the initializer.
+macro_rules! registry {
+    ($($variant:ident: $module:ident, $about:literal;)+) => {
+        /// `init.method`: the closed set of initializers, each with its own options.
+        #[derive(Debug, Clone, PartialEq)]
+        pub enum InitMethod {
+            $(#[doc = $about] $variant($module::Options),)+
+        }
+
+        /// Every initializer mbns knows, in listing order.
+        pub const REGISTRY: &[InitEntry] = &[
+            $(InitEntry {
+                name: $module::NAME,
+                about: $about,
+                default: || InitMethod::$variant(Default::default()),
+            },)+
+        ];
+
+        impl InitMethod {
+            /// The registry name.
+            pub fn name(&self) -> &'static str {
+                match self {
+                    $(Self::$variant(_) => $module::NAME,)+
+                }
+            }
+
+            /// Rejects out-of-range options, naming the key (`init.beta`, ...).
+            pub fn check(&self) -> Result<()> {
+                match self {
+                    $(Self::$variant(o) => o.check(),)+
+                }
+            }
+
+            /// The initializer, after [`InitMethod::check`].
+            pub fn build(&self) -> Result<Box<dyn Initializer>> {
+                self.check()?;
+                Ok(match self {
+                    $(Self::$variant(o) => o.build(),)+
+                })
+            }
+
+            /// The method's options as a TOML table, every key written out.
+            pub fn options_table(&self) -> toml::Table {
+                match self {
+                    $(Self::$variant(o) => table_of(o),)+
+                }
+            }
+
+            /// The method registered as `name` with the options in `options` (missing keys at
+            /// their defaults). Errors name the key; values are range-checked by
+            /// [`InitMethod::check`], not here.
+            pub fn from_parts(name: &str, options: &toml::Table) -> Result<Self> {
+                match name {
+                    $($module::NAME => Ok(Self::$variant(options_from(name, options)?)),)+
+                    _ => Err(Error::UnknownInit {
+                        name: name.to_string(),
+                        known: known_names(),
+                    }),
+                }
+            }
+        }
+    };
+}
+
+registry! {
+    RandomActions: random_actions, "uniform random actions, each held for `repeat` steps";
+    RandomPolicies: random_policies, "random controllers (parameters uniform in policy_bounds), closed loop";
+    Rarph: rarph, "hybrid: rarph_fraction of the budget random actions, the rest random policies";
+    Brownian: brownian, "Brownian-motion actions (Gaussian random walk, clipped)";
+    ColoredNoise: colored_noise, "coloured-noise actions, power spectrum 1/f^beta per action dimension";
+    Levy: levy, "Lévy-flight actions (heavy-tailed random walk, Mantegna's algorithm)";
+}
+
+impl Default for InitMethod {
+    /// Random actions with their default options (the study's initializer).
+    fn default() -> Self {
+        InitMethod::RandomActions(Default::default())
+    }
+}
 
 /// The names of every registered initializer, comma separated.
 pub fn known_names() -> String {
     REGISTRY.iter().map(|e| e.name).collect::<Vec<_>>().join(", ")
 }
 
-/// Builds the initializer registered as `name`, after checking `params`.
-pub fn make(name: &str, params: &InitParams) -> Result<Box<dyn Initializer>> {
-    params.check()?;
-    REGISTRY
-        .iter()
-        .find(|e| e.name == name)
-        .map(|e| (e.make)(params))
-        .ok_or_else(|| Error::UnknownInit {
-            name: name.to_string(),
-            known: known_names(),
-        })
+/// The initializer registered as `name` with its default options.
+pub fn make(name: &str) -> Result<Box<dyn Initializer>> {
+    InitMethod::from_parts(name, &toml::Table::new())?.build()
 }
 
 /// Refuses a budget whose trajectories (and the transitions made of them) would not fit in
@@ -264,7 +299,7 @@ mod tests {
 
     fn gather_with_threads(name: &str, threads: usize) -> Trajectories {
         let env = env::make("redundant_arm").unwrap();
-        let init = make(name, &InitParams::default()).unwrap();
+        let init = make(name).unwrap();
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
@@ -285,10 +320,7 @@ mod tests {
             assert_eq!(one.lengths, two.lengths, "{}", entry.name);
             let other = {
                 let env = env::make("redundant_arm").unwrap();
-                make(entry.name, &InitParams::default())
-                    .unwrap()
-                    .gather(env.as_ref(), 7, 43)
-                    .unwrap()
+                make(entry.name).unwrap().gather(env.as_ref(), 7, 43).unwrap()
             };
             assert_ne!(
                 bits(&one.actions),
@@ -304,7 +336,7 @@ mod tests {
         for env_name in ["redundant_arm", "redundant_arm_no_walls", "redundant_arm:5"] {
             let env = env::make(env_name).unwrap();
             for entry in REGISTRY {
-                let init = make(entry.name, &InitParams::default()).unwrap();
+                let init = make(entry.name).unwrap();
                 assert_eq!(init.name(), entry.name);
                 let tr = init.gather(env.as_ref(), 6, 1).unwrap();
                 test_util::check_layout(env.as_ref(), &tr, 6);
@@ -316,7 +348,7 @@ mod tests {
 
     #[test]
     fn unknown_name_is_an_error() {
-        let err = make("nope", &InitParams::default()).err().unwrap();
+        let err = make("nope").err().unwrap();
         assert!(matches!(err, Error::UnknownInit { .. }));
         let msg = err.to_string();
         assert!(
@@ -326,111 +358,154 @@ mod tests {
     }
 
     #[test]
-    fn bad_parameters_are_rejected_by_name() {
-        let d = InitParams::default;
-        let bad: Vec<(&str, InitParams)> = vec![
-            ("init.repeat", InitParams { repeat: 0, ..d() }),
+    fn bad_options_are_rejected_by_name() {
+        use InitMethod as M;
+        let bad: Vec<(&str, InitMethod)> = vec![
+            (
+                "init.repeat",
+                M::RandomActions(random_actions::Options { repeat: 0 }),
+            ),
+            (
+                "init.repeat",
+                M::Rarph(rarph::Options {
+                    repeat: 0,
+                    ..Default::default()
+                }),
+            ),
             (
                 "init.rarph_fraction",
-                InitParams {
+                M::Rarph(rarph::Options {
                     rarph_fraction: 1.5,
-                    ..d()
-                },
+                    ..Default::default()
+                }),
             ),
             (
                 "init.rarph_fraction",
-                InitParams {
+                M::Rarph(rarph::Options {
                     rarph_fraction: f64::NAN,
-                    ..d()
-                },
+                    ..Default::default()
+                }),
             ),
             (
                 "init.policy_bounds",
-                InitParams {
+                M::RandomPolicies(random_policies::Options {
                     policy_bounds: [5.0, -5.0],
-                    ..d()
-                },
+                }),
             ),
             (
                 "init.policy_bounds",
-                InitParams {
+                M::Rarph(rarph::Options {
                     policy_bounds: [0.0, f64::INFINITY],
-                    ..d()
-                },
+                    ..Default::default()
+                }),
             ),
-            ("init.beta", InitParams { beta: 9.0, ..d() }),
+            (
+                "init.beta",
+                M::ColoredNoise(colored_noise::Options {
+                    beta: 9.0,
+                    ..Default::default()
+                }),
+            ),
             (
                 "init.colored_scale",
-                InitParams {
+                M::ColoredNoise(colored_noise::Options {
                     colored_scale: 0.0,
-                    ..d()
-                },
+                    ..Default::default()
+                }),
             ),
             (
                 "init.colored_fmin",
-                InitParams {
+                M::ColoredNoise(colored_noise::Options {
                     colored_fmin: 0.7,
-                    ..d()
-                },
+                    ..Default::default()
+                }),
             ),
             (
                 "init.brownian_sigma",
-                InitParams {
-                    brownian_sigma: -0.1,
-                    ..d()
-                },
+                M::Brownian(brownian::Options { brownian_sigma: -0.1 }),
             ),
             (
                 "init.levy_alpha",
-                InitParams {
+                M::Levy(levy::Options {
                     levy_alpha: 2.0,
-                    ..d()
-                },
+                    ..Default::default()
+                }),
             ),
             (
                 "init.levy_alpha",
-                InitParams {
+                M::Levy(levy::Options {
                     levy_alpha: 0.0,
-                    ..d()
-                },
+                    ..Default::default()
+                }),
             ),
             (
                 "init.levy_scale",
-                InitParams {
+                M::Levy(levy::Options {
                     levy_scale: f64::INFINITY,
-                    ..d()
-                },
+                    ..Default::default()
+                }),
             ),
         ];
-        for (what, p) in bad {
-            let err = p
+        for (what, m) in bad {
+            let err = m
                 .check()
                 .err()
-                .unwrap_or_else(|| panic!("{what} accepted: {p:?}"));
+                .unwrap_or_else(|| panic!("{what} accepted: {m:?}"));
             match &err {
                 Error::Invalid { what: w, .. } => assert_eq!(w, what, "{err}"),
                 other => panic!("{other}"),
             }
-            assert!(make("random-actions", &p).is_err(), "make checks the parameters");
+            assert!(m.build().is_err(), "build checks the options");
         }
-        assert!(d().check().is_ok());
+        for e in REGISTRY {
+            assert!((e.default)().check().is_ok(), "{}", e.name);
+            assert_eq!((e.default)().name(), e.name);
+        }
     }
 
     #[test]
-    fn params_deserialize_with_defaults_and_reject_unknown_keys() {
-        let p: InitParams = toml::from_str("repeat = 3\nbeta = 2.0").unwrap();
+    fn options_are_the_methods_own_with_defaults_and_named_errors() {
+        let t = |s: &str| -> toml::Table { toml::from_str(s).unwrap() };
+        let m = InitMethod::from_parts("colored-noise", &t("beta = 2.0")).unwrap();
         assert_eq!(
-            p,
-            InitParams {
-                repeat: 3,
+            m,
+            InitMethod::ColoredNoise(colored_noise::Options {
                 beta: 2.0,
-                ..InitParams::default()
-            }
+                ..Default::default()
+            })
         );
-        assert!(toml::from_str::<InitParams>("repaet = 3").is_err());
-        let back: InitParams = serde_json::from_str(&serde_json::to_string(&p).unwrap()).unwrap();
-        assert_eq!(back, p);
-        let empty: InitParams = toml::from_str("").unwrap();
-        assert_eq!(empty, InitParams::default());
+        assert_eq!(
+            InitMethod::from_parts("random-actions", &t("")).unwrap(),
+            InitMethod::default()
+        );
+        // Every method's table reads back to itself.
+        for e in REGISTRY {
+            let d = (e.default)();
+            assert_eq!(InitMethod::from_parts(e.name, &d.options_table()).unwrap(), d);
+        }
+        let named = |name: &str, text: &str| match InitMethod::from_parts(name, &t(text)) {
+            Err(Error::Invalid { what, msg }) => format!("{what}: {msg}"),
+            other => panic!("{other:?}"),
+        };
+        // Another method's option: named, with whose it is.
+        let e = named("random-actions", "repeat = 2\nbeta = 2.0");
+        assert!(e.starts_with("init.beta: not an option of random-actions"), "{e}");
+        assert!(
+            e.contains("(its options: repeat)") && e.contains("colored-noise"),
+            "{e}"
+        );
+        // A typo: named, no owner.
+        let e = named("rarph", "repeat = 2\nrepaet = 3");
+        assert!(
+            e.starts_with("init.repaet:") && !e.contains("option of random"),
+            "{e}"
+        );
+        // A wrong type: the key whose value it is.
+        let e = named("rarph", "rarph_fraction = 0.5\nrepeat = \"x\"");
+        assert!(e.starts_with("init.repeat:"), "{e}");
+        assert!(matches!(
+            InitMethod::from_parts("nope", &t("")),
+            Err(Error::UnknownInit { .. })
+        ));
     }
 }

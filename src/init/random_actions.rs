@@ -3,7 +3,9 @@
 
 use rand::RngExt;
 
-use super::{InitParams, Initializer, open_loop};
+use serde::{Deserialize, Serialize};
+
+use super::{InitOptions, Initializer, check_repeat, open_loop};
 use crate::Result;
 use crate::env::Env;
 use crate::policy::Trajectories;
@@ -11,6 +13,29 @@ use crate::rng::Rng;
 
 /// Registry name.
 pub const NAME: &str = "random-actions";
+
+/// `[init.options]` of random actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Options {
+    /// A new action every `repeat` steps, held for `repeat` steps (`R`, ≥ 1).
+    pub repeat: usize,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options { repeat: 5 }
+    }
+}
+
+impl InitOptions for Options {
+    fn check(&self) -> Result<()> {
+        check_repeat(self.repeat)
+    }
+    fn build(&self) -> Box<dyn Initializer> {
+        Box::new(RandomActions::new(self))
+    }
+}
 
 /// Uniform random actions, each held for `repeat` steps.
 #[derive(Debug, Clone)]
@@ -20,7 +45,7 @@ pub struct RandomActions {
 
 impl RandomActions {
     /// From the `repeat` parameter.
-    pub fn new(p: &InitParams) -> Self {
+    pub fn new(p: &Options) -> Self {
         RandomActions {
             repeat: p.repeat.max(1),
         }
@@ -66,10 +91,7 @@ mod tests {
     fn actions_are_held_for_r_steps_and_cover_the_range() {
         let env = env::make("redundant_arm_no_walls").unwrap();
         for repeat in [1, 5, 7] {
-            let init = RandomActions::new(&InitParams {
-                repeat,
-                ..InitParams::default()
-            });
+            let init = RandomActions::new(&Options { repeat });
             let tr = init.gather(env.as_ref(), 8, 3).unwrap();
             check_layout(env.as_ref(), &tr, 8);
             let a = tr.act_dim;
@@ -92,7 +114,7 @@ mod tests {
             assert!(blocks > 8, "{blocks}");
         }
         // Uniform on [-1, 1]: mean ≈ 0, both ends reached, variance ≈ 1/3.
-        let tr = RandomActions::new(&InitParams::default())
+        let tr = RandomActions::new(&Options::default())
             .gather(env.as_ref(), 20, 5)
             .unwrap();
         let xs: Vec<f64> = executed_actions(&tr).step_by(5).flatten().copied().collect();

@@ -3,14 +3,41 @@
 
 use rand::RngExt;
 
-use super::{InitParams, Initializer};
+use serde::{Deserialize, Serialize};
+
+use super::{InitOptions, Initializer, check_policy_bounds};
 use crate::Result;
 use crate::env::Env;
-use crate::policy::{Controller, Trajectories, rollout};
+use crate::policy::{Controller, PARAM_BOUNDS, Trajectories, rollout};
 use crate::rng::{Rng, task_rng};
 
 /// Registry name.
 pub const NAME: &str = "random-policies";
+
+/// `[init.options]` of random policies.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Options {
+    /// Every controller parameter is uniform in `[lo, hi]`.
+    pub policy_bounds: [f64; 2],
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            policy_bounds: PARAM_BOUNDS,
+        }
+    }
+}
+
+impl InitOptions for Options {
+    fn check(&self) -> Result<()> {
+        check_policy_bounds(self.policy_bounds)
+    }
+    fn build(&self) -> Box<dyn Initializer> {
+        Box::new(RandomPolicies::new(self))
+    }
+}
 
 /// Random controllers, closed loop.
 #[derive(Debug, Clone)]
@@ -20,7 +47,7 @@ pub struct RandomPolicies {
 
 impl RandomPolicies {
     /// From the `policy_bounds` parameter.
-    pub fn new(p: &InitParams) -> Self {
+    pub fn new(p: &Options) -> Self {
         RandomPolicies {
             bounds: p.policy_bounds,
         }
@@ -59,7 +86,7 @@ mod tests {
     #[test]
     fn params_in_bounds_stored_and_replayed() {
         let env = env::make("redundant_arm").unwrap();
-        let tr = RandomPolicies::new(&InitParams::default())
+        let tr = RandomPolicies::new(&Options::default())
             .gather(env.as_ref(), 10, 9)
             .unwrap();
         check_layout(env.as_ref(), &tr, 10);
@@ -73,9 +100,8 @@ mod tests {
             let l = (tr.lengths[i] + 1) * tr.obs_dim;
             assert_eq!(&again.states_of(i)[..l], &tr.states_of(i)[..l]);
         }
-        let narrow = InitParams {
+        let narrow = Options {
             policy_bounds: [-0.5, 0.25],
-            ..InitParams::default()
         };
         let tr = RandomPolicies::new(&narrow).gather(env.as_ref(), 3, 9).unwrap();
         assert!(tr.params.iter().all(|w| (-0.5..=0.25).contains(w)));

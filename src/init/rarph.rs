@@ -8,7 +8,9 @@
 
 use super::random_actions;
 use super::random_policies;
-use super::{InitParams, Initializer, clip};
+use serde::{Deserialize, Serialize};
+
+use super::{InitOptions, Initializer, check_policy_bounds, check_repeat, clip, in_range};
 use crate::Result;
 use crate::env::Env;
 use crate::policy::{Controller, Trajectories, rollout::fill};
@@ -16,6 +18,42 @@ use crate::rng::task_rng;
 
 /// Registry name.
 pub const NAME: &str = "rarph";
+
+/// `[init.options]` of RARPH: its fraction, and the options of its two halves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Options {
+    /// The fraction of the budget run with random actions, in `[0, 1]`; the rest runs random
+    /// policies. The count is rounded half up, so an odd budget at 0.5 gives the extra episode
+    /// to random actions.
+    pub rarph_fraction: f64,
+    /// Random-action episodes: a new action every `repeat` steps (≥ 1).
+    pub repeat: usize,
+    /// Random-policy episodes: every controller parameter uniform in `[lo, hi]`.
+    pub policy_bounds: [f64; 2],
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            rarph_fraction: 0.5,
+            repeat: random_actions::Options::default().repeat,
+            policy_bounds: random_policies::Options::default().policy_bounds,
+        }
+    }
+}
+
+impl InitOptions for Options {
+    fn check(&self) -> Result<()> {
+        let f = self.rarph_fraction;
+        in_range("rarph_fraction", f, (0.0..=1.0).contains(&f), "[0, 1]")?;
+        check_repeat(self.repeat)?;
+        check_policy_bounds(self.policy_bounds)
+    }
+    fn build(&self) -> Box<dyn Initializer> {
+        Box::new(Rarph::new(self))
+    }
+}
 
 /// Random actions for a fraction of the budget, random policies for the rest.
 #[derive(Debug, Clone)]
@@ -27,7 +65,7 @@ pub struct Rarph {
 
 impl Rarph {
     /// From `rarph_fraction`, and the parameters of the two halves (`repeat`, `policy_bounds`).
-    pub fn new(p: &InitParams) -> Self {
+    pub fn new(p: &Options) -> Self {
         Rarph {
             fraction: p.rarph_fraction,
             repeat: p.repeat.max(1),
@@ -89,29 +127,29 @@ mod tests {
 
     #[test]
     fn split_counts() {
-        let r = Rarph::new(&InitParams::default());
+        let r = Rarph::new(&Options::default());
         let counts: Vec<usize> = [0, 1, 2, 5, 10, 15, 20, 21]
             .iter()
             .map(|&n| r.n_random_actions(n))
             .collect();
         assert_eq!(counts, [0, 1, 1, 3, 5, 8, 10, 11]);
-        let r = Rarph::new(&InitParams {
+        let r = Rarph::new(&Options {
             rarph_fraction: 0.3,
-            ..InitParams::default()
+            ..Options::default()
         });
         assert_eq!(
             r.n_random_actions(10),
             3,
             "10 · 0.3 is 3.0000000000000004, still 3"
         );
-        let r = Rarph::new(&InitParams {
+        let r = Rarph::new(&Options {
             rarph_fraction: 1.0,
-            ..InitParams::default()
+            ..Options::default()
         });
         assert_eq!(r.n_random_actions(7), 7);
-        let r = Rarph::new(&InitParams {
+        let r = Rarph::new(&Options {
             rarph_fraction: 0.0,
-            ..InitParams::default()
+            ..Options::default()
         });
         assert_eq!(r.n_random_actions(7), 0);
     }
@@ -119,7 +157,7 @@ mod tests {
     #[test]
     fn odd_budget_gives_the_extra_episode_to_random_actions() {
         let env = env::make("redundant_arm").unwrap();
-        let params = InitParams::default();
+        let params = Options::default();
         let tr = Rarph::new(&params).gather(env.as_ref(), 5, 11).unwrap();
         check_layout(env.as_ref(), &tr, 5);
         assert_eq!(tr.n_params, 560);
@@ -131,7 +169,9 @@ mod tests {
             assert!(tr.params_of(i).iter().all(|w| (-5.0..=5.0).contains(w)));
         }
         // The random-action rows are exactly `random-actions` with a budget of 3.
-        let ra = RandomActions::new(&params).gather(env.as_ref(), 3, 11).unwrap();
+        let ra = RandomActions::new(&random_actions::Options::default())
+            .gather(env.as_ref(), 3, 11)
+            .unwrap();
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         for i in 0..3 {
             assert_eq!(bits(tr.states_of(i)), bits(ra.states_of(i)));

@@ -259,7 +259,7 @@ mod tests {
     #[test]
     fn projected_rollouts_keep_the_end_effector_on_the_angles() {
         let env = crate::env::make("redundant_arm").unwrap();
-        let init = crate::init::make("random-actions", &Default::default()).unwrap();
+        let init = crate::init::make("random-actions").unwrap();
         let tr = init.gather(env.as_ref(), 4, 1).unwrap();
         let mut data = crate::data::Transitions::new(env.obs_dim(), env.act_dim());
         data.extend_from(&tr);
@@ -300,7 +300,7 @@ mod tests {
     fn real_legal_moves_are_not_flagged_and_a_catch_is() {
         let env = crate::env::make("redundant_arm_no_walls").unwrap();
         let o = env.obs_dim();
-        let init = crate::init::make("random-actions", &Default::default()).unwrap();
+        let init = crate::init::make("random-actions").unwrap();
         let tr = init.gather(env.as_ref(), 10, 4).unwrap();
         let (mut moves, mut flagged) = (0, 0);
         for i in 0..tr.n {

@@ -89,7 +89,7 @@ pub(crate) fn bootstrap(
     progress: &mut dyn RunProgress,
 ) -> Result<(Trajectories, Transitions, EnsembleModel, TrainInfo, Vec<f64>)> {
     let c = &ctx.cfg.cfg;
-    let init = crate::init::make(&c.init.method, &c.init.options)?;
+    let init = c.init.method.build()?;
     let tr = init.gather(ctx.env, c.init.episodes, Stream::Gather.seed(c.seed))?;
     core.spend(&tr, -1);
     progress.gathered(&tr);
@@ -372,6 +372,6 @@ impl Method for ModelMethod {
     }
 
     fn init_name(&self, ctx: &Ctx) -> String {
-        ctx.cfg.cfg.init.method.clone()
+        ctx.cfg.cfg.init.method.name().to_string()
     }
 }

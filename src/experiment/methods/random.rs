@@ -1,6 +1,7 @@
 //! `random-policies` and `random-actions`: each iteration evaluates `loop.batch` fresh random
 //! controllers (or action sequences) on the real system, drawn by the initializer of the same
-//! name (with `[init.options]`) from the iteration's own seed. Their real archive is the first
+//! name from the iteration's own seed, with `[init.options]` when `init.method` names that
+//! initializer (its defaults otherwise). Their real archive is the first
 //! evaluation to land in each cell of the `eval.coverage_cells` grid (bounded, so checkpoints
 //! stay small).
 
@@ -13,7 +14,7 @@ use crate::data::npz::write_npz;
 use crate::experiment::config::Method as Kind;
 use crate::experiment::engine::{Core, Ctx, Method, RunProgress};
 use crate::experiment::metrics::IterationMetrics;
-use crate::init::Initializer;
+use crate::init::{InitMethod, Initializer};
 use crate::ns::CoverageGrid;
 use crate::ns::traj::append_rows;
 use crate::policy::Trajectories;
@@ -31,9 +32,12 @@ pub struct Random {
 impl Random {
     fn new(ctx: &Ctx, archive: Trajectories, archive_iteration: Vec<u64>) -> Result<Self> {
         let c = &ctx.cfg.cfg;
-        let name = match c.loop_.method {
-            Kind::RandomActions => "random-actions",
-            _ => "random-policies",
+        // `[init]`'s options when it names this initializer, else the initializer's defaults.
+        let init = match (c.loop_.method, &c.init.method) {
+            (Kind::RandomActions, m @ InitMethod::RandomActions(_))
+            | (Kind::RandomPolicies, m @ InitMethod::RandomPolicies(_)) => m.clone(),
+            (Kind::RandomActions, _) => InitMethod::RandomActions(Default::default()),
+            _ => InitMethod::RandomPolicies(Default::default()),
         };
         let grid = CoverageGrid::new(ctx.env.bd_bounds(), ctx.cfg.eval_cells);
         let held = archive
@@ -42,7 +46,7 @@ impl Random {
             .filter_map(|b| grid.cell(b))
             .collect();
         Ok(Self {
-            init: crate::init::make(name, &c.init.options)?,
+            init: init.build()?,
             archive,
             archive_iteration,
             grid,
