@@ -1,18 +1,18 @@
-//! Where one member's training step goes, single-threaded, in on-CPU time:
-//! `cargo run --release --example model_profile`.
+//! Where one member's training step goes, single-threaded, in wall time (run it on a quiet
+//! machine): `cargo run --release --example model_profile`. The whole step with Adam is
+//! `mbns bench train`.
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
-use mbns::model::bench::thread_cpu_ns;
+use mbns::model::TrainConfig;
 use mbns::model::network::{Ensemble, MemberWork, backward_member, forward_member, gaussian_nll};
-use mbns::model::{TrainConfig, bench::TrainHarness};
 
 fn time(reps: usize, mut f: impl FnMut()) -> f64 {
     f();
-    let t0 = thread_cpu_ns().unwrap();
+    let t0 = std::time::Instant::now();
     for _ in 0..reps {
         f();
     }
-    (thread_cpu_ns().unwrap() - t0) as f64 * 1e-6 / reps as f64
+    t0.elapsed().as_secs_f64() * 1e3 / reps as f64
 }
 
 fn mm(m: usize, n: usize, k: usize, ta: bool) -> f64 {
@@ -77,8 +77,6 @@ fn main() {
     let bwd = time(50, || {
         backward_member(&net.layout, &net.params, &x, n, &mut w, &mut grad, None)
     });
-    let mut h = TrainHarness::new(22, 20, &cfg);
-    let step = time(50, || h.step());
     let mms = [
         ("fwd 512x500x42", mm(512, 500, 42, false)),
         ("fwd 512x500x500", mm(512, 500, 500, false)),
@@ -92,14 +90,14 @@ fn main() {
         ("dA 512x500x500", mm(512, 500, 500, false)),
     ];
     let mm_total: f64 = mms.iter().filter(|m| !m.0.contains("^T")).map(|m| m.1).sum();
-    println!("one member, batch 512, on-CPU ms (single thread):");
-    println!("  forward {fwd:.3}  loss+grad {loss:.3}  backward {bwd:.3}  full step {step:.3}");
-    println!("  => gather + Adam + rest {:.3}", step - fwd - loss - bwd);
+    let pass = fwd + loss + bwd;
+    println!("one member, batch 512, wall ms (single thread):");
+    println!("  forward {fwd:.3}  loss+grad {loss:.3}  backward {bwd:.3}  together {pass:.3}");
     for (name, t) in &mms {
         println!("  matmul {name:20} {t:.3} ms");
     }
     println!(
-        "  matmuls alone {mm_total:.3} ms = {:.0}% of the step",
-        100.0 * mm_total / step
+        "  matmuls alone {mm_total:.3} ms = {:.0}% of forward + loss + backward",
+        100.0 * mm_total / pass
     );
 }

@@ -7,7 +7,7 @@
 //! disagreement) and [`rollout()`] (closed-loop rollouts of controllers, the hot loop of Novelty
 //! Search on the model). [`ModelEvaluator`] is the model as an environment: it answers the same
 //! [`Evaluator`](crate::policy::Evaluator) calls as the real system. [`EnsembleModel::save`] / [`EnsembleModel::load`] handle the model file
-//! ([`io`]). [`mod@bench`] has the benchmark entry points.
+//! ([`io`]). The benchmark harnesses live with `mbns bench` (`cli/bench/`).
 //!
 //! ```no_run
 //! # fn demo(data: &mbns::data::Transitions) -> mbns::Result<()> {
@@ -29,7 +29,6 @@
 //! single-threaded matmuls inside (measured faster on 2 cores than parallel matmuls); results
 //! are bit-identical for any number of threads.
 
-pub mod bench;
 pub mod evaluator;
 pub mod io;
 pub mod kernels;

@@ -34,7 +34,7 @@ pub use novelty::Aggregation;
 pub use output::write_outputs;
 pub use search::{
     CheckedNsConfig, CoverageGrid, Generation, GenerationRecord, GenerationView, NsConfig, NsResult,
-    Observer, Population, Search, bench_ns_real, coverage, run, run_observed,
+    Observer, Population, Search, coverage, run, run_observed,
 };
 
 #[cfg(test)]

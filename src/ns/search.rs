@@ -23,7 +23,7 @@ use super::novelty::{Aggregation, novelty, novelty_members};
 use super::traj::{empty_like, gather2_into};
 use crate::env::Env;
 use crate::policy::{Controller, PARAM_BOUNDS, Trajectories};
-use crate::policy::{EnvEvaluator, Evaluation, Evaluator};
+use crate::policy::{Evaluation, Evaluator};
 use crate::rng::{derive_seed, task_rng};
 use crate::{Error, Result};
 use rand::RngExt;
@@ -879,24 +879,4 @@ fn gather_bd(bd: &[f64], d: usize, keep: &[bool]) -> Vec<f64> {
         .filter(|(_, k)| **k)
         .flat_map(|(b, _)| b.iter().copied())
         .collect()
-}
-
-/// Runs Novelty Search on the real `env` with `generations` generations of `lambda` offspring
-/// (every other parameter at its default) and returns the wall-clock seconds and the records, for
-/// `mbns bench`.
-pub fn bench_ns_real(
-    env: &dyn Env,
-    generations: usize,
-    lambda: usize,
-    seed: u64,
-) -> Result<(f64, Vec<GenerationRecord>)> {
-    let cfg = NsConfig {
-        generations,
-        lambda,
-        ..NsConfig::default()
-    };
-    let mut ev = EnvEvaluator::new(env);
-    let t = Instant::now();
-    let res = run(env, &mut ev, &cfg, seed, &mut |_| {})?;
-    Ok((t.elapsed().as_secs_f64(), res.records))
 }

@@ -462,7 +462,22 @@ fn ns_covers_more_than_as_many_random_policies_on_the_arm() {
 #[ignore]
 fn bench_full_ns_on_the_arm() {
     let env = crate::env::make("redundant_arm").unwrap();
-    let (secs, recs) = bench_ns_real(env.as_ref(), 100, 200, 0).unwrap();
+    let cfg = NsConfig {
+        generations: 100,
+        lambda: 200,
+        ..NsConfig::default()
+    };
+    let t = std::time::Instant::now();
+    let recs = run(
+        env.as_ref(),
+        &mut EnvEvaluator::new(env.as_ref()),
+        &cfg,
+        0,
+        &mut |_| {},
+    )
+    .unwrap()
+    .records;
+    let secs = t.elapsed().as_secs_f64();
     let eval: f64 = recs.iter().map(|r| r.eval_seconds).sum();
     let nov: f64 = recs.iter().map(|r| r.novelty_seconds).sum();
     let in_loop: f64 = recs.iter().map(|r| r.seconds).sum();

@@ -1,6 +1,5 @@
-//! Matmul kernels of the ensemble, chosen at run time for the CPU they run on, and the
-//! peak-throughput microbenchmark they are measured against.
+//! Matmul kernels of the ensemble, chosen at run time for the CPU they run on (the peak
+//! they are measured against is `mbns bench peak`, in `cli/bench/peak.rs`).
 
 pub mod amx;
 pub mod bf16;
-pub mod peak;

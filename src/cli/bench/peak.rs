@@ -42,7 +42,7 @@ impl PeakPath {
                 Self::F32Avx2 => has!("avx2") && has!("fma"),
                 Self::F32Avx512 => has!("avx512f"),
                 Self::Bf16Avx512 => has!("avx512f") && has!("avx512bf16"),
-                Self::Bf16Amx => super::amx::available(),
+                Self::Bf16Amx => crate::model::kernels::amx::available(),
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
@@ -125,7 +125,7 @@ unsafe fn run(path: PeakPath, iters: u64) {
                 asm!("vzeroupper");
             }
             PeakPath::Bf16Amx => {
-                let cfg = super::amx::TileConfig::full();
+                let cfg = crate::model::kernels::amx::TileConfig::full();
                 let buf = [0u8; 1024];
                 cfg.load();
                 asm!(
@@ -146,7 +146,7 @@ unsafe fn run(path: PeakPath, iters: u64) {
                     n = inout(reg) iters => _,
                     options(nostack, readonly),
                 );
-                super::amx::release();
+                crate::model::kernels::amx::release();
             }
         }
     }
@@ -196,10 +196,10 @@ pub fn measure(path: PeakPath, threads: usize, secs: f64, repeats: usize) -> Opt
                 for _ in 0..threads {
                     s.spawn(|| {
                         barrier.wait();
-                        let c0 = crate::model::bench::thread_cpu_ns();
+                        let c0 = super::harness::thread_cpu_ns();
                         // SAFETY: as above.
                         unsafe { run(path, iters) };
-                        match c0.zip(crate::model::bench::thread_cpu_ns()) {
+                        match c0.zip(super::harness::thread_cpu_ns()) {
                             Some((a, b)) => {
                                 cpu_ns.fetch_add(b - a, std::sync::atomic::Ordering::Relaxed);
                             }

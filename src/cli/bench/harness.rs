@@ -1,4 +1,5 @@
-//! Benchmark entry points for `mbns bench train|rollout`: the default ensemble on synthetic data.
+//! The harnesses of `mbns bench train|rollout`: the default ensemble on synthetic data. They
+//! live with the command, out of the library's API, since they reach into training internals.
 //!
 //! FLOP convention: `2·m·n·k` per matmul. A training step is, per member and row, the forward
 //! pass (`Σ_l fan_in·fan_out` multiply-adds), the weight gradients (as many) and the input
@@ -10,11 +11,11 @@ use std::time::Instant;
 use rand::RngExt;
 use serde::Serialize;
 
-use super::EnsembleModel;
-use super::network::{Arch, Ensemble};
-use super::normalizer::Normalizer;
-use super::propagate::{Propagation, RolloutSpec, rollout};
-use super::train::{Rows, Stepper, TrainConfig, TrainSummary};
+use crate::model::EnsembleModel;
+use crate::model::network::{Arch, Ensemble};
+use crate::model::normalizer::Normalizer;
+use crate::model::propagate::{Propagation, RolloutSpec, rollout};
+use crate::model::train::{Rows, Stepper, TrainConfig, TrainSummary};
 use crate::policy::{Controller, PARAM_BOUNDS};
 use crate::rng::task_rng;
 
@@ -235,11 +236,6 @@ pub fn train_step(obs_dim: usize, act_dim: usize, cfg: &TrainConfig, steps: usiz
     }
 }
 
-/// Median milliseconds of one training step of the default ensemble (60 timed steps).
-pub fn train_step_ms(obs_dim: usize, act_dim: usize) -> f64 {
-    train_step(obs_dim, act_dim, &TrainConfig::default(), 60).median_ms
-}
-
 /// Closed-loop rollouts of random controllers on a random model's mean, repeatable.
 pub struct RolloutHarness {
     model: EnsembleModel,
@@ -327,9 +323,4 @@ pub fn rollout_bench(
         cpu_s: cpu,
         policy_steps_per_cpu_s: cpu.map(|c| steps / (c / threads as f64)),
     }
-}
-
-/// Median policy-steps per second of 200 controllers × 100 steps on the default ensemble mean.
-pub fn rollout_policy_steps_per_s(obs_dim: usize, act_dim: usize) -> f64 {
-    rollout_bench(obs_dim, act_dim, &TrainConfig::default(), 200, 100, 10).policy_steps_per_s
 }

@@ -7,8 +7,13 @@ use anyhow::Result;
 use rand::RngExt;
 
 use crate::model::Precision;
-use crate::model::kernels::peak::{PeakPath, measure};
+use crate::ns::{EnvEvaluator, GenerationRecord, NsConfig};
 use crate::{env, policy, rng};
+
+mod harness;
+mod peak;
+
+use peak::{PeakPath, measure};
 
 #[derive(clap::Args, Debug)]
 pub struct BenchArgs {
@@ -199,7 +204,7 @@ fn bench_train(precision: Precision) -> Result<Vec<Line>> {
     };
     for name in ["redundant_arm", "ball_in_cup"] {
         let (o, a) = dims(name)?;
-        let b = crate::model::bench::train_step(o, a, &cfg, 40);
+        let b = harness::train_step(o, a, &cfg, 40);
         out.push(Line::num(format!("{name}.train_step_ms"), b.median_ms, "ms"));
         out.push(Line::num(format!("{name}.train_gflops"), b.gflops, "GFLOP/s"));
         if let Some(pk) = peak {
@@ -232,7 +237,7 @@ fn bench_rollout(precision: Precision) -> Result<Vec<Line>> {
     };
     for name in ["redundant_arm", "ball_in_cup"] {
         let (o, a) = dims(name)?;
-        let b = crate::model::bench::rollout_bench(o, a, &cfg, 200, 100, 10);
+        let b = harness::rollout_bench(o, a, &cfg, 200, 100, 10);
         out.push(Line::num(
             format!("{name}.model_rollout_policy_steps_per_s"),
             b.policy_steps_per_s,
@@ -269,6 +274,25 @@ fn bench_rollout(precision: Precision) -> Result<Vec<Line>> {
     Ok(out)
 }
 
+/// Novelty Search on the real `env` with `generations` generations of `lambda` offspring (every
+/// other parameter at its default): wall-clock seconds and the per-generation records.
+fn ns_real(
+    env: &dyn env::Env,
+    generations: usize,
+    lambda: usize,
+    seed: u64,
+) -> crate::Result<(f64, Vec<GenerationRecord>)> {
+    let cfg = NsConfig {
+        generations,
+        lambda,
+        ..NsConfig::default()
+    };
+    let mut ev = EnvEvaluator::new(env);
+    let t = Instant::now();
+    let res = crate::ns::run(env, &mut ev, &cfg, seed, &mut |_| {})?;
+    Ok((t.elapsed().as_secs_f64(), res.records))
+}
+
 /// Wall-clock seconds of NS on the real arm (100 generations × 200 offspring) and its split.
 fn bench_ns(repeats: usize) -> Result<Vec<Line>> {
     let e = env::make("redundant_arm")?;
@@ -276,7 +300,7 @@ fn bench_ns(repeats: usize) -> Result<Vec<Line>> {
     let mut eval = vec![];
     let mut nov = vec![];
     for r in 0..repeats.min(3) {
-        let (s, recs) = crate::ns::bench_ns_real(e.as_ref(), 100, 200, r as u64)?;
+        let (s, recs) = ns_real(e.as_ref(), 100, 200, r as u64)?;
         secs.push(s);
         eval.push(recs.iter().map(|g| g.eval_seconds).sum::<f64>());
         nov.push(recs.iter().map(|g| g.novelty_seconds).sum::<f64>());
