@@ -189,7 +189,9 @@ pub struct LoopSection {
     /// Real evaluations per iteration of the random methods.
     pub batch: usize,
     /// Checkpoint every this many iterations (and after the last); unset: every iteration for
-    /// `model`, every 10 for the model-free methods (whose iterations are cheap).
+    /// `model`, and for the model-free methods (whose iterations are cheap next to writing their
+    /// archive) whenever the time since the last checkpoint is at least 20 times what writing it
+    /// took, so that writing stays under 5 % of the run ([`CheckpointRule::TimeShare`]).
     pub checkpoint_every: Option<usize>,
 }
 
@@ -249,7 +251,32 @@ pub struct CheckedRunConfig {
     /// `eval.coverage_cells`, resolved.
     pub eval_cells: usize,
     /// `loop.checkpoint_every`, resolved.
-    pub checkpoint_every: usize,
+    pub checkpoint_every: CheckpointRule,
+}
+
+/// When a run writes a checkpoint (besides after its last iteration).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CheckpointRule {
+    /// After every this many iterations.
+    Every(usize),
+    /// Once the time since the last checkpoint is at least [`CheckpointRule::SHARE`] times what
+    /// writing it took: writing then takes at most 1 / (1 + SHARE) ≈ 4.8 % of the run. Where the
+    /// checkpoints fall depends on timing, what a resume gives does not.
+    TimeShare,
+}
+
+impl CheckpointRule {
+    /// Work per unit of checkpoint writing under [`CheckpointRule::TimeShare`].
+    pub const SHARE: u32 = 20;
+
+    /// Whether a checkpoint is due after `done` finished iterations, `since` the last one was
+    /// written, which took `took` (`None`: none written yet).
+    pub fn due(self, done: usize, since: std::time::Duration, took: Option<std::time::Duration>) -> bool {
+        match self {
+            CheckpointRule::Every(k) => done.is_multiple_of(k),
+            CheckpointRule::TimeShare => took.is_none_or(|w| since >= w * Self::SHARE),
+        }
+    }
 }
 
 /// Default `eval.coverage_cells` for descriptors of `bd_dim` dimensions.
@@ -390,9 +417,11 @@ impl RunConfig {
             Some(c) => c,
             None => default_eval_cells(env.bd_dim()),
         };
-        let checkpoint_every = l
-            .checkpoint_every
-            .unwrap_or(if l.method.is_model_based() { 1 } else { 10 });
+        let checkpoint_every = match l.checkpoint_every {
+            Some(k) => CheckpointRule::Every(k),
+            None if l.method.is_model_based() => CheckpointRule::Every(1),
+            None => CheckpointRule::TimeShare,
+        };
         Ok(CheckedRunConfig {
             cfg: self.clone(),
             ns,
@@ -560,7 +589,7 @@ pub fn annotated(cfg: &RunConfig) -> String {
             "[loop]" => Some((
                 "real_budget",
                 "# real_budget = 400         # unset: no cap on real evaluations\n\
-                 # checkpoint_every = 10     # unset: 1 for method = \"model\", 10 for the model-free methods",
+                 # checkpoint_every = 10     # unset: 1 for method = \"model\"; model-free: writing kept under 5 % of the run",
             )),
             "[eval]" => Some((
                 "test",
@@ -585,4 +614,54 @@ pub fn annotated(cfg: &RunConfig) -> String {
 pub fn default_out_dir(config_path: &Path) -> PathBuf {
     let stem = config_path.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
     PathBuf::from("runs").join(stem)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use super::*;
+
+    #[test]
+    fn checkpoint_rules() {
+        let ms = Duration::from_millis;
+        let every = CheckpointRule::Every(3);
+        assert!(every.due(3, ms(0), Some(ms(1000))) && every.due(6, ms(0), None));
+        assert!(!every.due(4, ms(100_000), Some(ms(1))));
+        let share = CheckpointRule::TimeShare;
+        assert!(share.due(1, ms(0), None), "the first checkpoint is due at once");
+        assert!(!share.due(7, ms(199), Some(ms(10))));
+        assert!(share.due(7, ms(200), Some(ms(10))));
+        // A model-free run of 2000 iterations of 3 ms whose checkpoints cost 25 ms each (the
+        // random methods' measured shape): writing stays under 5 % of the whole.
+        let (mut total, mut since, mut took, mut writing) = (ms(0), ms(0), None, ms(0));
+        for done in 1..=2000 {
+            total += ms(3);
+            since += ms(3);
+            if share.due(done, since, took) {
+                let w = ms(25);
+                total += w;
+                writing += w;
+                took = Some(w);
+                since = ms(0);
+            }
+        }
+        let f = writing.as_secs_f64() / total.as_secs_f64();
+        assert!(f < 0.05 && f > 0.04, "{f}");
+    }
+
+    #[test]
+    fn checkpoint_default_by_method() {
+        let rule = |method: Method, every: Option<usize>| {
+            let mut c = RunConfig::default();
+            c.loop_.method = method;
+            c.loop_.checkpoint_every = every;
+            c.check().unwrap().checkpoint_every
+        };
+        assert_eq!(rule(Method::Model, None), CheckpointRule::Every(1));
+        for m in [Method::RealNs, Method::RandomPolicies, Method::RandomActions] {
+            assert_eq!(rule(m, None), CheckpointRule::TimeShare);
+            assert_eq!(rule(m, Some(7)), CheckpointRule::Every(7));
+        }
+    }
 }

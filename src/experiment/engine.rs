@@ -9,7 +9,7 @@
 //! draw derives from (run seed, stream, iteration) ([`crate::rng::Stream`]).
 //!
 //! Checkpoints go to `checkpoints/iter-NNNN/` (written into a temporary folder, renamed into
-//! place), every `loop.checkpoint_every` iterations and after the last. The evaluation log
+//! place), as [`CheckpointRule`] says (`loop.checkpoint_every`) and after the last iteration. The evaluation log
 //! beside them (`checkpoints/evaluated.log`) only grows.
 
 use std::path::{Path, PathBuf};
@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{CkptIdentity, CkptProblem, verify_checkpoint, write_digest};
-use super::config::CheckedRunConfig;
+use super::config::{CheckedRunConfig, CheckpointRule};
 use super::evaluated::EvalLog;
 use super::metrics::{IterationMetrics, Summary};
 use super::test_set::{TestSet, read_test_set};
@@ -308,15 +308,19 @@ pub fn run(
             (core, method)
         }
     };
-    let every = cfg.checkpoint_every;
+    let rule: CheckpointRule = cfg.checkpoint_every;
+    // When the last checkpoint was written and what writing it took.
+    let mut last = (std::time::Instant::now(), None);
     while ctx.continues(core.done, core.real_evaluations) {
         let mut m = method.step(&ctx, &mut core, progress)?;
         m.real_coverage = core.log.coverage();
         progress.iteration(&m);
         core.metrics.push(m);
         core.done += 1;
-        if core.done.is_multiple_of(every) || !ctx.continues(core.done, core.real_evaluations) {
+        if rule.due(core.done, last.0.elapsed(), last.1) || !ctx.continues(core.done, core.real_evaluations) {
+            let t0 = std::time::Instant::now();
             save_checkpoint(dir, &mut core, method.as_ref(), name, &identity)?;
+            last = (std::time::Instant::now(), Some(t0.elapsed()));
         }
     }
     write_outputs(&ctx, dir, &core, method.as_ref())
