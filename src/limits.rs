@@ -4,8 +4,8 @@
 //!
 //! The memory available to the process is the lower of the cgroup limit (v2 `memory.max` minus
 //! `memory.current`, or v1 `memory.limit_in_bytes` minus `memory.usage_in_bytes`) and the kernel's
-//! `MemAvailable`; the environment variable `MBNS_MAX_MEMORY` (e.g. `8G`) or [`set_max_memory`]
-//! (the CLI's `--max-memory`) replaces it.
+//! `MemAvailable`; the environment variable `MBNS_MAX_MEMORY` (e.g. `8G`) replaces it, and
+//! [`set_max_memory`] (the CLI's global `--max-memory`) replaces both.
 
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};

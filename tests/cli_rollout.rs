@@ -1,46 +1,15 @@
 //! `mbns rollout` and `mbns envs` end to end: outputs, determinism across thread counts, bad input.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use mbns::data::npz::{Array, Npz, write_npy, write_npz};
 
-fn mbns(args: &[&str], threads: Option<usize>) -> Output {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_mbns"));
-    c.args(args);
-    if let Some(t) = threads {
-        c.env("RAYON_NUM_THREADS", t.to_string());
-    }
-    c.output().expect("runs mbns")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn random_params(n: usize, p: usize, seed: u64) -> Vec<f64> {
-    use rand::RngExt;
-    let mut r = mbns::rng::rng(seed);
-    (0..n * p).map(|_| r.random_range(-5.0..5.0)).collect()
-}
-
-/// Raw bytes of a version-1 `.npy` file with the given dtype descriptor and payload.
-fn npy_bytes(descr: &str, shape: &str, payload: &[u8]) -> Vec<u8> {
-    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out.extend_from_slice(payload);
-    out
-}
+mod common;
+use common::{mbns, mbns_threads, npy_bytes, random_params, s};
 
 #[test]
 fn envs_lists_every_environment() {
-    let o = mbns(&["envs"], None);
+    let o = mbns(&["envs"]);
     assert!(o.status.success());
     let t = String::from_utf8(o.stdout).unwrap();
     for name in ["ball_in_cup", "redundant_arm", "redundant_arm_no_walls"] {
@@ -59,7 +28,7 @@ fn rollout_writes_the_documented_layout_and_is_thread_count_independent() {
         let out1 = dir.path().join(format!("{env}-1.npz"));
         let out2 = dir.path().join(format!("{env}-2.npz"));
         for (out, t) in [(&out1, 1), (&out2, 2)] {
-            let o = mbns(
+            let o = mbns_threads(
                 &[
                     "rollout",
                     "--env",
@@ -69,7 +38,7 @@ fn rollout_writes_the_documented_layout_and_is_thread_count_independent() {
                     "--out",
                     s(out),
                 ],
-                Some(t),
+                t,
             );
             assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         }
@@ -120,18 +89,15 @@ fn rollout_reads_the_params_array_of_an_npz_in_float32() {
     let p32: Vec<f32> = random_params(2, 213, 1).iter().map(|&x| x as f32).collect();
     write_npz(&inp, &[("params", Array::f32(&[2, 213], p32))]).unwrap();
     let out = dir.path().join("out.npz");
-    let o = mbns(
-        &[
-            "rollout",
-            "--env",
-            "ball_in_cup",
-            "--params",
-            s(&inp),
-            "--out",
-            s(&out),
-        ],
-        None,
-    );
+    let o = mbns(&[
+        "rollout",
+        "--env",
+        "ball_in_cup",
+        "--params",
+        s(&inp),
+        "--out",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(
         Npz::read(&out).unwrap().floats("states").unwrap().0,
@@ -143,10 +109,7 @@ fn rollout_reads_the_params_array_of_an_npz_in_float32() {
 fn assert_rejected(env: &str, params: &Path, needle: &str) {
     let dir = tempfile::tempdir().unwrap();
     let out: PathBuf = dir.path().join("out.npz");
-    let o = mbns(
-        &["rollout", "--env", env, "--params", s(params), "--out", s(&out)],
-        None,
-    );
+    let o = mbns(&["rollout", "--env", env, "--params", s(params), "--out", s(&out)]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains(needle), "expected '{needle}' in: {err}");

@@ -3,132 +3,14 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
 use mbns::data::npz::{Array, Npz, write_npz};
 
 mod common;
-use common::{mbns, ok, s};
-
-fn mbns_env(args: &[&str], env: &[(&str, &str)]) -> Output {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_mbns"));
-    c.args(args);
-    for (k, v) in env {
-        c.env(k, v);
-    }
-    c.output().expect("runs mbns")
-}
-
-/// Exit 2, one line naming `needle`, no panic.
-fn rejected(o: &Output, needle: &str) {
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains(needle), "'{needle}' in: {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
-}
-
-/// An `.npy` image with a header saying what the test wants, whatever the data.
-fn npy(descr: &str, shape: &str, data: &[u8]) -> Vec<u8> {
-    let mut dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
-    while (10 + dict.len() + 1) % 64 != 0 {
-        dict.push(' ');
-    }
-    dict.push('\n');
-    let mut v = b"\x93NUMPY\x01\x00".to_vec();
-    v.extend_from_slice(&(dict.len() as u16).to_le_bytes());
-    v.extend_from_slice(dict.as_bytes());
-    v.extend_from_slice(data);
-    v
-}
-
-/// A stored `.npz` of raw npy images (valid CRCs).
-fn raw_npz(path: &Path, entries: &[(&str, Vec<u8>)]) {
-    let f = std::fs::File::create(path).unwrap();
-    let mut z = zip::ZipWriter::new(f);
-    for (name, bytes) in entries {
-        z.start_file(
-            format!("{name}.npy"),
-            zip::write::FileOptions::default().compression_method(zip::CompressionMethod::Stored),
-        )
-        .unwrap();
-        z.write_all(bytes).unwrap();
-    }
-    z.finish().unwrap();
-}
-
-struct Fixture {
-    _dir: tempfile::TempDir,
-    d: PathBuf,
-    data: PathBuf,
-    model: PathBuf,
-    traj: PathBuf,
-}
-
-/// Data from 6 arm episodes, a tiny model trained on it, test trajectories.
-fn fixture() -> Fixture {
-    let dir = tempfile::tempdir().unwrap();
-    let d = dir.path().to_path_buf();
-    let data = d.join("d.npz");
-    ok(&mbns(&[
-        "gather",
-        "--env",
-        "redundant_arm",
-        "--init",
-        "rarph",
-        "--episodes",
-        "6",
-        "--out",
-        s(&data),
-        "-q",
-    ]));
-    let model = d.join("m.mbns");
-    ok(&mbns(&[
-        "train",
-        "--data",
-        s(&data),
-        "--out",
-        s(&model),
-        "--opt",
-        "hidden=[8]",
-        "--opt",
-        "members=2",
-        "--opt",
-        "weight_decay=[0,0]",
-        "--opt",
-        "max_epochs=2",
-        "-q",
-    ]));
-    // Test trajectories: the committed example archive's controllers replayed (a stored file).
-    let archive = Path::new(env!("CARGO_MANIFEST_DIR")).join("archives/redundant_arm/archive.npz");
-    let traj = d.join("t.npz");
-    ok(&mbns(&[
-        "rollout",
-        "--env",
-        "redundant_arm",
-        "--params",
-        s(&archive),
-        "--out",
-        s(&traj),
-        "-q",
-    ]));
-    Fixture {
-        _dir: dir,
-        d,
-        data,
-        model,
-        traj,
-    }
-}
-
-fn files_in(d: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(d)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    v.sort();
-    v
-}
+use common::{
+    files_in, fixture, mbns, mbns_env, npy_bytes as npy, ok, raw_npz, rejected_one_line as rejected, s,
+};
 
 #[test]
 fn defect01_absurd_numbers_are_errors_not_panics() {
@@ -899,4 +781,70 @@ fn defect09_a_changed_sweep_base_reruns_its_cells_and_report_checks_identity() {
     rejected(&mbns(&["report", s(&out), "--no-plots", "-q"]), "result.json");
     std::fs::write(&b, &keep[..keep.len() / 2]).unwrap();
     rejected(&mbns(&["report", s(&out), "--no-plots", "-q"]), "truncated");
+}
+
+/// `mbns [before..] gather ... --episodes N --out OUT [after..]`.
+fn gather_args(episodes: &str, out: &Path, before: &[&str], after: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> = before.iter().map(|x| x.to_string()).collect();
+    for x in [
+        "gather",
+        "--env",
+        "redundant_arm",
+        "--init",
+        "random-actions",
+        "-q",
+    ] {
+        a.push(x.into());
+    }
+    a.extend([
+        "--episodes".into(),
+        episodes.into(),
+        "--out".into(),
+        s(out).into(),
+    ]);
+    a.extend(after.iter().map(|x| x.to_string()));
+    a
+}
+
+fn strs(a: &[String]) -> Vec<&str> {
+    a.iter().map(String::as_str).collect()
+}
+
+#[test]
+fn max_memory_flag_sets_the_limit_and_wins_over_the_environment() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("d.npz");
+    // The flag alone, before or after the subcommand: 1 000 000 episodes do not fit in 2 GB.
+    for (before, after) in [
+        (&["--max-memory", "2G"][..], &[][..]),
+        (&[], &["--max-memory", "2GB"]),
+    ] {
+        let o = mbns(&strs(&gather_args("1000000", &out, before, after)));
+        rejected(&o, "episodes");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("GB of memory"));
+        assert!(!out.exists());
+    }
+    // The flag wins over MBNS_MAX_MEMORY, both ways.
+    let tiny = [("MBNS_MAX_MEMORY", "1K")];
+    rejected(
+        &mbns_env(&strs(&gather_args("4", &out, &[], &[])), &tiny),
+        "episodes",
+    );
+    assert!(!out.exists());
+    let flag = ["--max-memory", "1GiB"];
+    ok(&mbns_env(&strs(&gather_args("4", &out, &flag, &[])), &tiny));
+    assert!(out.exists());
+    std::fs::remove_file(&out).unwrap();
+    let huge = [("MBNS_MAX_MEMORY", "1T")];
+    let flag = ["--max-memory", "2G"];
+    rejected(
+        &mbns_env(&strs(&gather_args("1000000", &out, &flag, &[])), &huge),
+        "episodes",
+    );
+    // A bad size is named, before anything is made.
+    for bad in ["lots", "8Q", "0"] {
+        let flag = ["--max-memory", bad];
+        rejected(&mbns(&strs(&gather_args("4", &out, &flag, &[]))), "--max-memory");
+        assert!(!out.exists());
+    }
 }

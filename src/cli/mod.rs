@@ -24,6 +24,11 @@ struct Cli {
     /// Hide progress bars.
     #[arg(long, short, global = true)]
     quiet: bool,
+    /// Memory the command may use (bytes, or K/M/G/T, KiB/MiB/GiB/TiB): sizes implying more are
+    /// refused before allocating. Default: `MBNS_MAX_MEMORY`, else the lower of the cgroup limit
+    /// and MemAvailable.
+    #[arg(long, global = true, value_name = "SIZE")]
+    max_memory: Option<String>,
     #[command(subcommand)]
     cmd: Cmd,
 }
@@ -211,6 +216,10 @@ fn error_line(e: &anyhow::Error) -> String {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    if let Some(m) = &cli.max_memory {
+        // The flag wins over MBNS_MAX_MEMORY (read only when nothing overrides it).
+        crate::limits::set_max_memory(crate::limits::parse_size(m)?);
+    }
     match cli.cmd {
         Cmd::Envs => envs(),
         Cmd::Rollout(a) => rollout(a, cli.quiet),
