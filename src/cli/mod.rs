@@ -25,6 +25,11 @@ struct Cli {
     /// Hide progress bars.
     #[arg(long, short, global = true)]
     quiet: bool,
+    /// Memory the command may use (bytes, or K/M/G/T, KiB/MiB/GiB/TiB): sizes implying more are
+    /// refused before allocating. Default: `MBNS_MAX_MEMORY`, else the lower of the cgroup limit
+    /// and MemAvailable.
+    #[arg(long, global = true, value_name = "SIZE")]
+    max_memory: Option<String>,
     #[command(subcommand)]
     cmd: Cmd,
 }
@@ -214,6 +219,10 @@ fn error_line(e: &anyhow::Error) -> String {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    if let Some(m) = &cli.max_memory {
+        // The flag wins over MBNS_MAX_MEMORY (read only when nothing overrides it).
+        crate::limits::set_max_memory(crate::limits::parse_size(m)?);
+    }
     match cli.cmd {
         Cmd::Envs => envs(),
         Cmd::Rollout(a) => rollout(a, cli.quiet),
@@ -294,8 +303,9 @@ fn rollout(a: RolloutArgs, quiet: bool) -> Result<()> {
 fn gather(a: GatherArgs, quiet: bool) -> Result<()> {
     check_out_file(&a.out)?;
     let env = env::make(&a.env)?;
-    let params: crate::init::InitParams = parse_opts("init", &a.opts)?;
-    let init = crate::init::make(&a.init, &params)?;
+    let opts: toml::Table = parse_opts("init", &a.opts)?;
+    let method = crate::init::InitMethod::from_parts(&a.init, &opts)?;
+    let init = method.build()?;
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
@@ -312,7 +322,10 @@ fn gather(a: GatherArgs, quiet: bool) -> Result<()> {
     arrays.push(("method", Array::string(&a.init)));
     arrays.push(("seed", Array::scalar_i64(a.seed as i64)));
     arrays.push(("env", Array::string(env.name())));
-    arrays.push(("init_options", Array::string(&serde_json::to_string(&params)?)));
+    arrays.push((
+        "init_options",
+        Array::string(&serde_json::to_string(&method.options_table())?),
+    ));
     data::npz::write_npz(&a.out, &arrays)?;
     if !quiet {
         eprintln!(

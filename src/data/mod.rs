@@ -290,7 +290,7 @@ mod tests {
     #[test]
     fn refused_ends_are_dropped_and_nothing_else() {
         let arm = crate::env::make("redundant_arm").unwrap();
-        let init = crate::init::make("random-policies", &crate::init::InitParams::default()).unwrap();
+        let init = crate::init::make("random-policies").unwrap();
         let tr = init.gather(arm.as_ref(), 40, 4).unwrap();
         let (h, o, a) = (tr.horizon, tr.obs_dim, tr.act_dim);
         let w = (h + 1) * o;

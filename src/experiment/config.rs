@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::init::InitParams;
+use crate::init::InitMethod;
 use crate::model::{Propagation, TrainConfig};
 use crate::ns::NsConfig;
 use crate::{Error, Result};
@@ -46,25 +46,72 @@ impl Default for EnvSection {
     }
 }
 
-/// `[init]`: how the first model's data is gathered.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+/// `[init]`: how the first model's data is gathered. In TOML, `method = "<name>"` with the
+/// method's own options in `[init.options]` (an option of another method is an error).
+#[derive(Debug, Clone, PartialEq)]
 pub struct InitSection {
-    /// random-actions, random-policies, rarph, brownian, colored-noise, levy.
-    pub method: String,
+    /// The initializer and its options (`method`, `[init.options]`).
+    pub method: InitMethod,
     /// Episodes of real data (counted as real evaluations).
     pub episodes: usize,
-    /// The initializer's parameters (`[init.options]`).
-    pub options: InitParams,
 }
 
 impl Default for InitSection {
     fn default() -> Self {
         Self {
-            method: "random-actions".into(),
+            method: InitMethod::default(),
             episodes: 10,
-            options: InitParams::default(),
         }
+    }
+}
+
+/// `[init]` as written: the method's name and its options as a table.
+#[derive(Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct InitToml {
+    method: String,
+    episodes: usize,
+    options: toml::Table,
+}
+
+impl Default for InitToml {
+    fn default() -> Self {
+        let d = InitSection::default();
+        Self {
+            method: d.method.name().into(),
+            episodes: d.episodes,
+            options: toml::Table::new(),
+        }
+    }
+}
+
+impl Serialize for InitSection {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        InitToml {
+            method: self.method.name().into(),
+            episodes: self.episodes,
+            options: self.method.options_table(),
+        }
+        .serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for InitSection {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let raw = InitToml::deserialize(d)?;
+        let method = InitMethod::from_parts(&raw.method, &raw.options).map_err(|e| {
+            serde::de::Error::custom(match e {
+                // Keys in this file's terms: `init.options.beta`.
+                Error::Invalid { what, msg } => {
+                    format!("{}: {msg}", what.replacen("init.", "init.options.", 1))
+                }
+                e => format!("init.method: {e}"),
+            })
+        })?;
+        Ok(Self {
+            method,
+            episodes: raw.episodes,
+        })
     }
 }
 
@@ -177,7 +224,9 @@ pub struct LoopSection {
     /// Real evaluations per iteration of the random methods.
     pub batch: usize,
     /// Checkpoint every this many iterations (and after the last); unset: every iteration for
-    /// `model`, every 10 for the model-free methods (whose iterations are cheap).
+    /// `model`, and for the model-free methods (whose iterations are cheap next to writing their
+    /// archive) whenever the time since the last checkpoint is at least 20 times what writing it
+    /// took, so that writing stays under 5 % of the run ([`CheckpointRule::TimeShare`]).
     pub checkpoint_every: Option<usize>,
 }
 
@@ -242,7 +291,32 @@ pub struct CheckedRunConfig {
     /// `eval.coverage_cells`, resolved.
     pub eval_cells: usize,
     /// `loop.checkpoint_every`, resolved.
-    pub checkpoint_every: usize,
+    pub checkpoint_every: CheckpointRule,
+}
+
+/// When a run writes a checkpoint (besides after its last iteration).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CheckpointRule {
+    /// After every this many iterations.
+    Every(usize),
+    /// Once the time since the last checkpoint is at least [`CheckpointRule::SHARE`] times what
+    /// writing it took: writing then takes at most 1 / (1 + SHARE) ≈ 4.8 % of the run. Where the
+    /// checkpoints fall depends on timing, what a resume gives does not.
+    TimeShare,
+}
+
+impl CheckpointRule {
+    /// Work per unit of checkpoint writing under [`CheckpointRule::TimeShare`].
+    pub const SHARE: u32 = 20;
+
+    /// Whether a checkpoint is due after `done` finished iterations, `since` the last one was
+    /// written, which took `took` (`None`: none written yet).
+    pub fn due(self, done: usize, since: std::time::Duration, took: Option<std::time::Duration>) -> bool {
+        match self {
+            CheckpointRule::Every(k) => done.is_multiple_of(k),
+            CheckpointRule::TimeShare => took.is_none_or(|w| since >= w * Self::SHARE),
+        }
+    }
 }
 
 /// Default `eval.coverage_cells` for descriptors of `bd_dim` dimensions.
@@ -269,12 +343,10 @@ impl RunConfig {
         let mut cfg = Self::from_toml(&text).map_err(|msg| Error::bad_file(path, msg))?;
         if !sets.is_empty() {
             let mut t: toml::Table = toml::from_str(&text).map_err(|e| Error::bad_file(path, e.message()))?;
-            for set in sets {
-                let key = apply_set(&mut t, set)?;
-                cfg = toml::Value::Table(t.clone())
-                    .try_into()
-                    .map_err(|e: toml::de::Error| Error::invalid(format!("--set {key}"), e.message()))?;
-            }
+            apply_sets(&mut t, sets)?;
+            cfg = toml::Value::Table(t)
+                .try_into()
+                .map_err(|e: toml::de::Error| Error::bad_file(path, e.message()))?;
         }
         if let Some(t) = &cfg.eval.test
             && t.is_relative()
@@ -316,12 +388,10 @@ impl RunConfig {
     pub fn check(&self) -> Result<CheckedRunConfig> {
         let env = crate::env::make(&self.env.name).map_err(|e| Error::context("env.name", e))?;
         // Option errors name their key in this file's terms (`init.options.beta`), not the method.
-        self.init.options.check().map_err(|e| match e {
+        self.init.method.check().map_err(|e| match e {
             Error::Invalid { what, msg } => Error::invalid(what.replacen("init.", "init.options.", 1), msg),
             e => e,
         })?;
-        crate::init::make(&self.init.method, &self.init.options)
-            .map_err(|e| Error::context("init.method", e))?;
         if self.init.episodes == 0 {
             return Err(Error::invalid("init.episodes", "must be at least 1"));
         }
@@ -403,9 +473,11 @@ impl RunConfig {
             Some(c) => c,
             None => default_eval_cells(env.bd_dim()),
         };
-        let checkpoint_every = l
-            .checkpoint_every
-            .unwrap_or(if l.method.is_model_based() { 1 } else { 10 });
+        let checkpoint_every = match l.checkpoint_every {
+            Some(k) => CheckpointRule::Every(k),
+            None if l.method.is_model_based() => CheckpointRule::Every(1),
+            None => CheckpointRule::TimeShare,
+        };
         Ok(CheckedRunConfig {
             cfg: self.clone(),
             ns,
@@ -435,6 +507,58 @@ pub fn set_dotted(t: &mut toml::Table, key: &str, v: toml::Value) -> std::result
         cur = e.as_table_mut().ok_or_else(|| format!("'{p}' is not a table"))?;
     }
     cur.insert(parts[parts.len() - 1].to_string(), v);
+    Ok(())
+}
+
+/// `t` with `[init.options]` cut to the options of `t`'s `init.method` (its default when unset):
+/// a sweep's base holds the options of all its `inits`, and each cell keeps its own method's.
+/// Keys that are no initializer's option stay, for the parse to refuse them by name.
+pub fn own_init_options(mut t: toml::Table) -> toml::Table {
+    let Some(toml::Value::Table(init)) = t.get_mut("init") else {
+        return t;
+    };
+    let name = match init.get("method") {
+        Some(toml::Value::String(m)) => m.clone(),
+        _ => InitMethod::default().name().to_string(),
+    };
+    let Some(own) = crate::init::REGISTRY
+        .iter()
+        .find(|e| e.name == name)
+        .map(|e| (e.default)().options_table())
+    else {
+        return t;
+    };
+    if let Some(toml::Value::Table(opts)) = init.get_mut("options") {
+        opts.retain(|k, _| own.contains_key(k) || !is_init_option(k));
+    }
+    t
+}
+
+/// Whether `key` is an option of some initializer.
+pub fn is_init_option(key: &str) -> bool {
+    crate::init::REGISTRY
+        .iter()
+        .any(|e| (e.default)().options_table().contains_key(key))
+}
+
+/// Applies the `--set` overrides `sets` to a configuration table in order, each validated as
+/// the file is (a sweep file's `[sweep]` table aside): an unknown key or a bad value is an error
+/// naming the `--set` that made it.
+pub fn apply_sets(t: &mut toml::Table, sets: &[String]) -> Result<()> {
+    for set in sets {
+        let key = apply_set(t, set)?;
+        let mut run = t.clone();
+        // A sweep file's base is a run configuration once its own `[sweep]` table is aside.
+        if run.remove("sweep").is_some() {
+            run = own_init_options(run);
+        }
+        toml::Value::Table(run).try_into::<RunConfig>().map_err(|e| {
+            // Errors of `[init]` already name their key.
+            let m = e.message();
+            let m = m.strip_prefix(&format!("{key}: ")).unwrap_or(m);
+            Error::invalid(format!("--set {key}"), m)
+        })?;
+    }
     Ok(())
 }
 
@@ -486,7 +610,7 @@ pub fn annotated(cfg: &RunConfig) -> String {
                 "# The initializer that gathers the first model's data; episodes count as real evaluations.",
             ),
             "[init.options]" => Some(
-                "# Initializer parameters: repeat (random actions hold), rarph_fraction, beta (coloured noise), ...",
+                "# The method's own options (`mbns gather --opt` takes the same keys); another method's is an error.",
             ),
             "[model]" => Some("# The probabilistic ensemble and its training (protocol.md defaults)."),
             "[ns]" => Some(
@@ -521,7 +645,7 @@ pub fn annotated(cfg: &RunConfig) -> String {
             "[loop]" => Some((
                 "real_budget",
                 "# real_budget = 400         # unset: no cap on real evaluations\n\
-                 # checkpoint_every = 10     # unset: 1 for method = \"model\", 10 for the model-free methods",
+                 # checkpoint_every = 10     # unset: 1 for method = \"model\"; model-free: writing kept under 5 % of the run",
             )),
             "[eval]" => Some((
                 "test",
@@ -546,4 +670,54 @@ pub fn annotated(cfg: &RunConfig) -> String {
 pub fn default_out_dir(config_path: &Path) -> PathBuf {
     let stem = config_path.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
     PathBuf::from("runs").join(stem)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use super::*;
+
+    #[test]
+    fn checkpoint_rules() {
+        let ms = Duration::from_millis;
+        let every = CheckpointRule::Every(3);
+        assert!(every.due(3, ms(0), Some(ms(1000))) && every.due(6, ms(0), None));
+        assert!(!every.due(4, ms(100_000), Some(ms(1))));
+        let share = CheckpointRule::TimeShare;
+        assert!(share.due(1, ms(0), None), "the first checkpoint is due at once");
+        assert!(!share.due(7, ms(199), Some(ms(10))));
+        assert!(share.due(7, ms(200), Some(ms(10))));
+        // A model-free run of 2000 iterations of 3 ms whose checkpoints cost 25 ms each (the
+        // random methods' measured shape): writing stays under 5 % of the whole.
+        let (mut total, mut since, mut took, mut writing) = (ms(0), ms(0), None, ms(0));
+        for done in 1..=2000 {
+            total += ms(3);
+            since += ms(3);
+            if share.due(done, since, took) {
+                let w = ms(25);
+                total += w;
+                writing += w;
+                took = Some(w);
+                since = ms(0);
+            }
+        }
+        let f = writing.as_secs_f64() / total.as_secs_f64();
+        assert!(f < 0.05 && f > 0.04, "{f}");
+    }
+
+    #[test]
+    fn checkpoint_default_by_method() {
+        let rule = |method: Method, every: Option<usize>| {
+            let mut c = RunConfig::default();
+            c.loop_.method = method;
+            c.loop_.checkpoint_every = every;
+            c.check().unwrap().checkpoint_every
+        };
+        assert_eq!(rule(Method::Model, None), CheckpointRule::Every(1));
+        for m in [Method::RealNs, Method::RandomPolicies, Method::RandomActions] {
+            assert_eq!(rule(m, None), CheckpointRule::TimeShare);
+            assert_eq!(rule(m, Some(7)), CheckpointRule::Every(7));
+        }
+    }
 }

@@ -1,7 +1,7 @@
 //! The grid: cells, their coordinates, ids and seeds, and each cell's resolved run configuration.
 
 use super::spec::Sweep;
-use crate::experiment::config::{CheckedRunConfig, RunConfig, set_dotted};
+use crate::experiment::config::{CheckedRunConfig, RunConfig, own_init_options, set_dotted};
 use crate::rng::derive_seed;
 use crate::{Error, Result};
 
@@ -178,7 +178,7 @@ impl Sweep {
                 set(k, v.clone())?;
             }
         }
-        let mut cfg: RunConfig = toml::Value::Table(t)
+        let mut cfg: RunConfig = toml::Value::Table(own_init_options(t))
             .try_into()
             .map_err(|e: toml::de::Error| Error::invalid(what(), e.message()))?;
         cfg.seed = c.seed;
@@ -275,7 +275,7 @@ mod tests {
         let cfg = q.cell_config(&q.cells[1]).unwrap();
         assert_eq!(cfg.cfg.model.members, 3);
         assert_eq!(cfg.cfg.seed, q.cells[1].seed);
-        assert_eq!(cfg.cfg.init.method, "random-actions");
+        assert_eq!(cfg.cfg.init.method.name(), "random-actions");
     }
 
     #[test]

@@ -4,7 +4,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use super::grid::Cell;
-use crate::experiment::config::{Method, RunConfig, apply_set, set_dotted};
+use crate::experiment::config::{Method, RunConfig, apply_sets, own_init_options, set_dotted};
 use crate::{Error, Result};
 
 /// Keys of `[sweep]` with a meaning of their own; any other key is a swept config key.
@@ -147,9 +147,7 @@ impl Sweep {
             text
         } else {
             let mut t: toml::Table = toml::from_str(&text).map_err(|e| Error::bad_file(path, e.message()))?;
-            for set in sets {
-                apply_set(&mut t, set)?;
-            }
+            apply_sets(&mut t, sets)?;
             toml::to_string(&t).map_err(|e| Error::invalid("--set", e.to_string()))?
         };
         Self::from_toml(&text, dir).map_err(|e| match e {
@@ -185,7 +183,7 @@ impl Sweep {
                 .to_string();
         }
         // The base must be a valid run configuration by itself.
-        let base_cfg: RunConfig = toml::Value::Table(base.clone())
+        let base_cfg: RunConfig = toml::Value::Table(own_init_options(base.clone()))
             .try_into()
             .map_err(|e: toml::de::Error| Error::invalid("base configuration", e.message()))?;
         let seed = base_cfg.seed;
@@ -197,7 +195,7 @@ impl Sweep {
         };
         let inits = match get("inits") {
             Some(v) => strings("sweep.inits", v)?,
-            None => vec![base_cfg.init.method.clone()],
+            None => vec![base_cfg.init.method.name().to_string()],
         };
         let episodes = match get("episodes") {
             Some(v) => {
@@ -218,6 +216,29 @@ impl Sweep {
             }
             None => vec![base_cfg.init.episodes],
         };
+        for m in &inits {
+            crate::init::InitMethod::from_parts(m, &toml::Table::new())
+                .map_err(|e| Error::invalid("sweep.inits", e.to_string()))?;
+        }
+        // `[init.options]` may hold the options of any of the inits (each cell keeps its own).
+        if let Some(opts) = base
+            .get("init")
+            .and_then(|i| i.get("options"))
+            .and_then(|o| o.as_table())
+        {
+            for k in opts.keys() {
+                let ok = inits.iter().any(|m| {
+                    crate::init::InitMethod::from_parts(m, &toml::Table::new())
+                        .is_ok_and(|d| d.options_table().contains_key(k))
+                });
+                if !ok {
+                    return Err(Error::invalid(
+                        format!("init.options.{k}"),
+                        format!("not an option of the sweep's initializers ({})", inits.join(", ")),
+                    ));
+                }
+            }
+        }
         for (what, list) in [("sweep.envs", &envs), ("sweep.inits", &inits)] {
             let set: BTreeSet<&String> = list.iter().collect();
             if set.len() != list.len() {
@@ -313,7 +334,7 @@ impl Sweep {
             for (i, val) in vals.iter().enumerate() {
                 let mut t = base.clone();
                 set_dotted(&mut t, &k, val.clone()).map_err(|m| Error::invalid(&what, m))?;
-                let cfg: RunConfig = toml::Value::Table(t)
+                let cfg: RunConfig = toml::Value::Table(own_init_options(t))
                     .try_into()
                     .map_err(|e: toml::de::Error| Error::invalid(format!("{what}[{i}]"), e.message()))?;
                 cfg.check()
@@ -482,7 +503,7 @@ fn parse_methods(
                 ));
             }
             set_dotted(&mut t, k, val.clone()).map_err(|m| Error::invalid(&kw, m))?;
-            let _: RunConfig = toml::Value::Table(t.clone())
+            let _: RunConfig = toml::Value::Table(own_init_options(t.clone()))
                 .try_into()
                 .map_err(|e: toml::de::Error| Error::invalid(&kw, e.message()))?;
         }

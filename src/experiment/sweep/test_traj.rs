@@ -7,7 +7,7 @@ use super::grid::fnv1a;
 use super::spec::Sweep;
 use crate::data::npz::{Array, Npz, write_npz};
 use crate::data::{TestTrajectories, trajectory_arrays};
-use crate::experiment::config::{RunConfig, set_dotted};
+use crate::experiment::config::{RunConfig, own_init_options, set_dotted};
 use crate::ns::EnvEvaluator;
 use crate::policy::{Trajectories, rollout};
 use crate::rng::derive_seed;
@@ -61,7 +61,7 @@ fn test_ns(sw: &Sweep, env: &dyn crate::env::Env) -> Result<crate::ns::NsConfig>
     let mut t = sw.base.clone();
     set_dotted(&mut t, "env.name", toml::Value::String(env.name().into()))
         .map_err(|m| Error::invalid("env", m))?;
-    let cfg: RunConfig = toml::Value::Table(t)
+    let cfg: RunConfig = toml::Value::Table(own_init_options(t))
         .try_into()
         .map_err(|e: toml::de::Error| Error::invalid("base configuration", e.message()))?;
     let mut ns = cfg.ns.clone();
