@@ -211,7 +211,10 @@ fn shards_resume_user_test_set_and_plots_agree() {
         "{o:?}"
     );
     for made in ["sweep.json", "cells", "test"] {
-        assert!(!d.join(made).exists(), "{made} made before the test file was checked");
+        assert!(
+            !d.join(made).exists(),
+            "{made} made before the test file was checked"
+        );
     }
 }
 

@@ -43,7 +43,10 @@ generations = 2
 
 /// Descriptors of every real evaluation of a run, in order.
 fn evaluated_bd(run: &Path) -> Vec<[f64; 2]> {
-    let (shape, bd) = Npz::read(run.join("evaluated.npz")).unwrap().floats("bd").unwrap();
+    let (shape, bd) = Npz::read(run.join("evaluated.npz"))
+        .unwrap()
+        .floats("bd")
+        .unwrap();
     assert_eq!(shape[1], 2);
     bd.chunks_exact(2).map(|r| [r[0], r[1]]).collect()
 }
@@ -87,9 +90,15 @@ fn decodes(p: &Path) {
     let mut r = dec.read_info().unwrap_or_else(|e| panic!("{}: {e}", p.display()));
     let mut buf = vec![0; r.output_buffer_size()];
     let info = r.next_frame(&mut buf).unwrap();
-    assert!(info.width >= 800 && info.height >= 500, "{}x{}", info.width, info.height);
-    let colours: std::collections::BTreeSet<&[u8]> =
-        buf[..info.buffer_size()].chunks_exact(info.color_type.samples()).collect();
+    assert!(
+        info.width >= 800 && info.height >= 500,
+        "{}x{}",
+        info.width,
+        info.height
+    );
+    let colours: std::collections::BTreeSet<&[u8]> = buf[..info.buffer_size()]
+        .chunks_exact(info.color_type.samples())
+        .collect();
     assert!(colours.len() > 8, "{} colours", colours.len());
 }
 
@@ -156,12 +165,18 @@ fn methods_sweep_reports_coverage_and_ratios_of_its_cells() {
         } else {
             for (k, p) in [("q1", 0.25), ("median", 0.5), ("q3", 0.75)] {
                 let got: f64 = row[k].parse().unwrap();
-                assert!((got - percentile(&vals, p)).abs() < 1e-12, "{k}: {row:?} vs {vals:?}");
+                assert!(
+                    (got - percentile(&vals, p)).abs() < 1e-12,
+                    "{k}: {row:?} vs {vals:?}"
+                );
             }
         }
     }
     // The baselines were measured at 50 (and random policies at 100); MB-NS spent fewer.
-    assert!(eff.iter().any(|r| r["method"] == "random-policies" && r["real_evaluations"] == "100" && r["n"] == "3"));
+    assert!(
+        eff.iter()
+            .any(|r| r["method"] == "random-policies" && r["real_evaluations"] == "100" && r["n"] == "3")
+    );
 
     // ratios.csv: each MB-NS cell against the baselines of its repetition.
     let ratios = rows(&std::fs::read_to_string(out.join("ratios.csv")).unwrap());
@@ -187,12 +202,19 @@ fn methods_sweep_reports_coverage_and_ratios_of_its_cells() {
             format!("{};{}", random[r].0, real_ns[r].0),
             "paired with repetition {r}"
         );
-        let best = if n_rand <= n_ns { &random[r].0 } else { &real_ns[r].0 };
+        let best = if n_rand <= n_ns {
+            &random[r].0
+        } else {
+            &real_ns[r].0
+        };
         assert_eq!(&row["baseline"], best);
     }
 
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(md.contains("# Efficiency: real coverage against real evaluations"), "{md}");
+    assert!(
+        md.contains("# Efficiency: real coverage against real evaluations"),
+        "{md}"
+    );
     assert!(md.contains("| real-ns-4-8 | — | — |"), "{md}");
     assert!(md.contains("(3 short)"), "{md}");
     assert!(md.contains("Efficiency ratio `N_s / B_s`"), "{md}");
@@ -200,14 +222,25 @@ fn methods_sweep_reports_coverage_and_ratios_of_its_cells() {
 
     // results.csv: prediction errors of the model cells only, with the method column.
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
-    assert!(csv.starts_with("index,cell,method,env,init,episodes,repetition,seed,"), "{csv}");
+    assert!(
+        csv.starts_with("index,cell,method,env,init,episodes,repetition,seed,"),
+        "{csv}"
+    );
     assert_eq!(csv.lines().count(), 1 + 3 * 3);
     assert!(!csv.contains("real-ns"), "{csv}");
 
     // Two shards into one folder give the same tables.
     let sh = t.join("sharded");
     for i in 0..2 {
-        ok(&mbns(&["sweep", s(&cfg), "--out", s(&sh), "--quiet", "--shard", &format!("{i}/2")]));
+        ok(&mbns(&[
+            "sweep",
+            s(&cfg),
+            "--out",
+            s(&sh),
+            "--quiet",
+            "--shard",
+            &format!("{i}/2"),
+        ]));
     }
     ok(&mbns(&["report", s(&sh), "--quiet", "--no-plots"]));
     for f in ["results.csv", "efficiency.csv", "ratios.csv"] {

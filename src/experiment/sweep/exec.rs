@@ -96,25 +96,30 @@ pub fn run(
         .filter(|c| shard.is_none_or(|s| c.index % s.count == s.index))
         .collect();
     let mut pending: Vec<&Cell> = Vec::new();
+    let mut stale: Vec<&Cell> = Vec::new();
     for c in selected.iter().copied() {
         let identity = cell_identity(sw, c)?;
         match read_result(&result_path(dir, &c.id)) {
             Some(r) if r.index == c.index && r.seed == c.seed && r.identity == identity => {}
             Some(_) => {
-                // Computed with another configuration (or a stale copy): redone from scratch,
-                // its run folder too, so results never mix two configurations.
-                let cell_dir = dir.join("cells").join(&c.id);
-                std::fs::remove_dir_all(&cell_dir).map_err(|e| Error::io(&cell_dir, e))?;
+                stale.push(c);
                 pending.push(c);
             }
             None => pending.push(c),
         }
     }
     let skipped = selected.len() - pending.len();
+    // The test sets first: a refused one leaves every finished cell in place.
     for c in pending.iter().filter(|c| c.model_based(sw)) {
         if !tests.contains_key(&c.env) {
             tests.insert(c.env.clone(), test_set(sw, dir, &c.env, progress)?);
         }
+    }
+    for c in stale {
+        // Computed with another configuration (or a stale copy): redone from scratch, its run
+        // folder too, so results never mix two configurations.
+        let cell_dir = dir.join("cells").join(&c.id);
+        std::fs::remove_dir_all(&cell_dir).map_err(|e| Error::io(&cell_dir, e))?;
     }
     progress.begin(pending.len(), skipped);
     let errors: Vec<Error> = pending

@@ -217,13 +217,17 @@ impl Sweep {
     }
 }
 
-/// The identity of a cell's result: mbns version, environment revision and a CRC-32 of the
-/// cell's resolved configuration.
+/// The identity of a cell's result: mbns version, environment revision, a CRC-32 of the cell's
+/// resolved configuration and, for a model cell, what its test trajectories are.
 pub fn cell_identity(sw: &Sweep, cell: &Cell) -> Result<String> {
     let cfg = sw.cell_config(cell)?;
     let env = crate::env::make(&cfg.cfg.env.name)?;
+    let test = match sw.test_ids.get(&cell.env) {
+        Some(t) if cell.model_based(sw) => format!(", test set {t}"),
+        _ => String::new(),
+    };
     Ok(format!(
-        "mbns {}, {} revision {}, config crc32 {:08x}",
+        "mbns {}, {} revision {}, config crc32 {:08x}{test}",
         env!("CARGO_PKG_VERSION"),
         env.name(),
         env.revision(),
@@ -281,16 +285,15 @@ mod tests {
     #[test]
     fn methods_default_keeps_cells_and_model_free_entries_add_one_cell_per_repetition() {
         let plain = sweep("episodes = [5, 10]\nrepetitions = 2\n\"model.members\" = [2, 3]\n");
-        let explicit = sweep(
-            "episodes = [5, 10]\nrepetitions = 2\n\"model.members\" = [2, 3]\nmethods = [\"model\"]\n",
-        );
+        let explicit =
+            sweep("episodes = [5, 10]\nrepetitions = 2\n\"model.members\" = [2, 3]\nmethods = [\"model\"]\n");
         assert_eq!(plain.cells, explicit.cells, "ids, seeds and order");
         for c in &plain.cells {
+            assert_eq!(plain.cell_config(c).unwrap(), explicit.cell_config(c).unwrap());
             assert_eq!(
-                plain.cell_config(c).unwrap(),
-                explicit.cell_config(c).unwrap()
+                cell_identity(&plain, c).unwrap(),
+                cell_identity(&explicit, c).unwrap()
             );
-            assert_eq!(cell_identity(&plain, c).unwrap(), cell_identity(&explicit, c).unwrap());
         }
         let m = sweep(
             "episodes = [5, 10]\nrepetitions = 2\n\"model.members\" = [2, 3]\n\
@@ -313,7 +316,10 @@ mod tests {
         );
         let cfg = m.cell_config(free[2]).unwrap().cfg;
         assert_eq!(cfg.loop_.method, crate::experiment::Method::RealNs);
-        assert_eq!((cfg.ns.mu, cfg.ns.lambda, cfg.loop_.real_budget), (10, 20, Some(300)));
+        assert_eq!(
+            (cfg.ns.mu, cfg.ns.lambda, cfg.loop_.real_budget),
+            (10, 20, Some(300))
+        );
         // The swept model key does not apply to model-free cells: the base's value.
         assert_eq!(cfg.model.members, crate::model::TrainConfig::default().members);
         assert_eq!(free[2].repetition, 0);
@@ -345,11 +351,16 @@ mod tests {
         assert!(e.contains("twice"), "{e}");
         let e = err("methods = [{ method = \"random-policies\", set = { \"loop.method\" = \"model\" } }]\n");
         assert!(e.contains("set.\"loop.method\""), "{e}");
-        let e = err("\"model.members\" = [2]\nmethods = [{ name = \"m\", method = \"model\", set = { \"model.members\" = 3 } }]\n");
+        let e = err(
+            "\"model.members\" = [2]\nmethods = [{ name = \"m\", method = \"model\", set = { \"model.members\" = 3 } }]\n",
+        );
         assert!(e.contains("is swept"), "{e}");
         let e = err("methods = [{ name = \"m\", method = \"model\", set = { \"model.hidden\" = [0] } }]\n");
         assert!(e.starts_with("sweep.methods[0] (m)"), "{e}");
         let e = err("methods = [{ method = \"real-ns\", set = { \"loop.real_budget\" = 2 } }]\n");
-        assert!(e.starts_with("sweep.methods[0] (real-ns)") && e.contains("ns.mu"), "{e}");
+        assert!(
+            e.starts_with("sweep.methods[0] (real-ns)") && e.contains("ns.mu"),
+            "{e}"
+        );
     }
 }

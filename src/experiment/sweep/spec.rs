@@ -93,6 +93,10 @@ pub struct Sweep {
     /// Histogram bins of the data summaries stored per cell.
     pub bins: usize,
     pub test: TestSpec,
+    /// Per environment, what its model cells' test trajectories are ([`super::test_spec`], or
+    /// the CRC-32 of the user's file): part of those cells' identity, so a changed test set
+    /// reruns them instead of mixing.
+    pub test_ids: BTreeMap<String, String>,
     /// Every cell, in index order.
     pub cells: Vec<Cell>,
 }
@@ -339,6 +343,7 @@ impl Sweep {
             full_loop,
             bins,
             test,
+            test_ids: BTreeMap::new(),
             cells: vec![],
         };
         sweep.cells = sweep.enumerate();
@@ -355,6 +360,18 @@ impl Sweep {
             );
             if seen.insert(key) {
                 sweep.cell_config(c)?;
+            }
+        }
+        if sweep.methods.iter().any(|m| m.method.is_model_based()) {
+            for env in &sweep.envs {
+                let id = match sweep.test.files.get(env) {
+                    Some(p) => format!(
+                        "file crc32 {:08x}",
+                        crc32fast::hash(&crate::limits::read_file(p)?)
+                    ),
+                    None => super::test_spec(&sweep, env)?,
+                };
+                sweep.test_ids.insert(env.clone(), id);
             }
         }
         let mut ids = BTreeSet::new();
