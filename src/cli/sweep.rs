@@ -12,8 +12,8 @@ use crate::experiment::sweep::{self, CellResult, Shard, Sweep, SweepProgress};
 
 #[derive(clap::Args, Debug)]
 pub struct SweepArgs {
-    /// Sweep file: a run configuration plus a `[sweep]` table (envs, inits, episodes, repetitions,
-    /// other keys as lists).
+    /// Sweep file: a run configuration plus a `[sweep]` table (envs, methods, inits, episodes,
+    /// repetitions, other keys as lists).
     config: PathBuf,
     /// Output folder; default `sweeps/<config file stem>`.
     #[arg(long)]

@@ -13,6 +13,8 @@
 //!   prediction error along the trajectory, one panel per budget), and for full-loop sweeps
 //!   `*_coverage.png` (real-archive coverage vs real evaluations) and `*_archives.png` (final
 //!   archive descriptors).
+//! - With full-loop or model-free cells, the efficiency part ([`efficiency`]): `efficiency.csv`,
+//!   `ratios.csv`, its section of `report.md` and `plots/<env>_coverage_vs_real.png`.
 
 pub mod efficiency;
 
@@ -41,7 +43,7 @@ pub struct ReportOutcome {
 pub fn load(dir: &Path) -> Result<(SweepInfo, Vec<CellResult>)> {
     let ip = dir.join("sweep.json");
     let text = std::fs::read_to_string(&ip).map_err(|e| Error::io(&ip, e))?;
-    let info: SweepInfo = serde_json::from_str(&text).map_err(|e| Error::bad_file(&ip, e.to_string()))?;
+    let info: SweepInfo = serde_json::from_str(&text).map_err(|e| Error::json(&ip, e))?;
     let mut cells = Vec::new();
     for (i, id) in info.cell_ids.iter().enumerate() {
         let p = dir.join("cells").join(id).join("result.json");

@@ -21,7 +21,16 @@
 //! redundant_arm = "mine.npz"    # or: a user's file for an environment
 //! ```
 //!
-//! Cells are the product `envs × inits × episodes × <other keys, in key order> × repetitions`,
+//! `methods` (default `["model"]`) lists the ways of spending real evaluations: method names
+//! (`"model"`, `"real-ns"`, `"random-policies"`, `"random-actions"`) or tables `{ name = "ns-10-20",
+//! method = "real-ns", set = { "ns.mu" = 10, "ns.lambda" = 20, "loop.real_budget" = 10000 } }`
+//! whose `set` keys apply to that entry's cells only (checked like `--set`). Cells are numbered
+//! entry by entry. A model-free entry gives one cell per environment × repetition (`[init]`, the
+//! episodes axis and the other swept keys do not apply to it), always the whole run; repetition
+//! `r` of every entry is paired with repetition `r` of the others (the report's efficiency ratio).
+//!
+//! A model entry's cells are the product `envs × inits × episodes × <other keys, in key order> ×
+//! repetitions`,
 //! numbered in that order (the last varies fastest). A cell's seed is
 //! `derive_seed(seed, fnv1a(coordinates))` where the coordinates are the cell's values written
 //! out (`env=..;init=..;episodes=..;rep=..;key=value..`): adding a value to a list does not
@@ -32,7 +41,9 @@
 //! `derive_seed(derive_seed(cell seed, 2), 0)` — the streams `mbns run` uses for its bootstrap,
 //! so a full-loop cell starts from the same model — and measures the study's prediction errors
 //! on the environment's shared test trajectories. Results go to `DIR/cells/<id>/result.json`,
-//! written atomically; a rerun skips cells whose result exists.
+//! written atomically; a rerun skips cells whose result exists with the same identity. The
+//! plain `"model"` entry keeps the coordinates and ids above, so a sweep without `methods` has
+//! the cells (and `results.csv`) it had before `methods` existed.
 
 mod cell;
 mod exec;
