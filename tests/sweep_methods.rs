@@ -251,3 +251,59 @@ fn methods_sweep_reports_coverage_and_ratios_of_its_cells() {
         );
     }
 }
+
+/// The default `methods` keeps a sweep as it was: `methods = ["model"]` written out gives the same
+/// `sweep.json` and `results.csv` bytes as leaving it out, and adding a baseline entry after it
+/// keeps every model cell's row (index, id, seed, values) with only the `method` column added.
+#[test]
+fn default_methods_keep_the_sweep_byte_identical() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let small =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/sweep_small.toml"))
+            .unwrap();
+    let run = |name: &str, text: &str| {
+        let cfg = t.join(format!("{name}.toml"));
+        std::fs::write(&cfg, text).unwrap();
+        let out = t.join(name);
+        ok(&mbns(&["sweep", s(&cfg), "--out", s(&out), "--quiet"]));
+        ok(&mbns(&["report", s(&out), "--quiet", "--no-plots"]));
+        out
+    };
+    let plain = run("plain", &small);
+    let explicit = run(
+        "explicit",
+        &small.replace("repetitions = 2\n", "repetitions = 2\nmethods = [\"model\"]\n"),
+    );
+    for f in ["sweep.json", "results.csv", "report.md"] {
+        assert_eq!(
+            std::fs::read(plain.join(f)).unwrap(),
+            std::fs::read(explicit.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    let with = run(
+        "with",
+        &small.replace(
+            "repetitions = 2\n",
+            "repetitions = 2\nmethods = [\"model\", { name = \"rp\", method = \"random-policies\", set = { \"loop.real_budget\" = 30, \"loop.iterations\" = 100 } }]\n",
+        ),
+    );
+    let a = std::fs::read_to_string(plain.join("results.csv")).unwrap();
+    let b = std::fs::read_to_string(with.join("results.csv")).unwrap();
+    let dropped: Vec<String> = b
+        .lines()
+        .map(|l| {
+            let mut f: Vec<&str> = l.split(',').collect();
+            f.remove(2);
+            f.join(",")
+        })
+        .collect();
+    assert_eq!(dropped, a.lines().collect::<Vec<_>>());
+    assert!(b.lines().skip(1).all(|l| l.split(',').nth(2) == Some("model")));
+    assert!(
+        with.join("cells/redundant_arm_no_walls-rp-r1/run/evaluated.npz")
+            .exists()
+    );
+    assert!(with.join("efficiency.csv").exists() && !with.join("ratios.csv").exists());
+}
