@@ -307,3 +307,53 @@ fn default_methods_keep_the_sweep_byte_identical() {
     );
     assert!(with.join("efficiency.csv").exists() && !with.join("ratios.csv").exists());
 }
+
+/// Adding repetitions (or a value to a list) shifts the indices of later cells; they keep their
+/// results all the same (matched by id, seed and identity), and the report of the grown grid
+/// equals that of a fresh run.
+#[test]
+fn growing_the_grid_keeps_finished_cells() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/sweep_small.toml");
+    let grown = t.join("grown");
+    ok(&mbns(&[
+        "sweep",
+        s(&cfg),
+        "--out",
+        s(&grown),
+        "--quiet",
+        "--set",
+        "sweep.repetitions=1",
+    ]));
+    let stamp = |id: &str| {
+        std::fs::metadata(grown.join("cells").join(id).join("result.json"))
+            .unwrap()
+            .modified()
+            .unwrap()
+    };
+    let ids: Vec<String> = std::fs::read_dir(grown.join("cells"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(ids.len(), 12);
+    let before: Vec<_> = ids.iter().map(|i| stamp(i)).collect();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let o = mbns(&["sweep", s(&cfg), "--out", s(&grown)]);
+    ok(&o);
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("12 ran, 12 already finished"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let after: Vec<_> = ids.iter().map(|i| stamp(i)).collect();
+    assert_eq!(before, after, "finished cells kept");
+    ok(&mbns(&["report", s(&grown), "--quiet", "--no-plots"]));
+    let fresh = t.join("fresh");
+    ok(&mbns(&["sweep", s(&cfg), "--out", s(&fresh), "--quiet"]));
+    ok(&mbns(&["report", s(&fresh), "--quiet", "--no-plots"]));
+    assert_eq!(
+        std::fs::read(grown.join("results.csv")).unwrap(),
+        std::fs::read(fresh.join("results.csv")).unwrap()
+    );
+}

@@ -100,7 +100,9 @@ pub fn run(
     for c in selected.iter().copied() {
         let identity = cell_identity(sw, c)?;
         match read_result(&result_path(dir, &c.id)) {
-            Some(r) if r.index == c.index && r.seed == c.seed && r.identity == identity => {}
+            // By id, seed and identity, not position: a value added to a list shifts the
+            // indices of later cells, which keep their results (`report` re-indexes).
+            Some(r) if r.id == c.id && r.seed == c.seed && r.identity == identity => {}
             Some(_) => {
                 stale.push(c);
                 pending.push(c);
