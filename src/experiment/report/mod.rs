@@ -17,6 +17,7 @@
 //!   `ratios.csv`, its section of `report.md` and `plots/<env>_coverage_vs_real.png`.
 
 pub mod efficiency;
+mod efficiency_plot;
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
