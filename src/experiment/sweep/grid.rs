@@ -217,13 +217,17 @@ impl Sweep {
     }
 }
 
-/// The identity of a cell's result: mbns version, environment revision and a CRC-32 of the
-/// cell's resolved configuration.
+/// The identity of a cell's result: mbns version, environment revision, a CRC-32 of the cell's
+/// resolved configuration and, for a model cell, what its test trajectories are.
 pub fn cell_identity(sw: &Sweep, cell: &Cell) -> Result<String> {
     let cfg = sw.cell_config(cell)?;
     let env = crate::env::make(&cfg.cfg.env.name)?;
+    let test = match sw.test_ids.get(&cell.env) {
+        Some(t) if cell.model_based(sw) => format!(", test set {t}"),
+        _ => String::new(),
+    };
     Ok(format!(
-        "mbns {}, {} revision {}, config crc32 {:08x}",
+        "mbns {}, {} revision {}, config crc32 {:08x}{test}",
         env!("CARGO_PKG_VERSION"),
         env.name(),
         env.revision(),
