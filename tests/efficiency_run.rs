@@ -95,18 +95,23 @@ fn efficiency_options_are_thread_independent_and_resume_bit_identically() {
                 "{name}: iteration {k}"
             );
         }
-        // Refused ends are dropped: each transferred episode that ended before the horizon
-        // (on the arm, always a refused move) keeps one transition less.
+        // Refused ends are dropped: each transferred episode that ended before the horizon on a
+        // move refused outright (its last state repeated) keeps one transition less.
         let (_, lengths) = Npz::read(one.join("data.npz")).unwrap().ints("lengths").unwrap();
-        let (_, real_len) = Npz::read(one.join("archive.npz"))
-            .unwrap()
-            .ints("lengths")
-            .unwrap();
+        let arch = Npz::read(one.join("archive.npz")).unwrap();
+        let (_, real_len) = arch.ints("lengths").unwrap();
+        let (shape, states) = arch.floats("states").unwrap();
+        let (h, o) = (shape[1] - 1, shape[2]);
         assert_eq!(lengths.len(), 36);
-        for (kept, real) in lengths[6..].iter().zip(&real_len) {
-            assert_eq!(*kept, if *real < 250 { real - 1 } else { *real }, "{name}");
+        let mut dropped = 0;
+        for (i, (kept, real)) in lengths[6..].iter().zip(&real_len).enumerate() {
+            let l = *real as usize;
+            let st = &states[i * (h + 1) * o..(i + 1) * (h + 1) * o];
+            let stayed = l < h && st[(l - 1) * o..l * o] == st[l * o..(l + 1) * o];
+            dropped += usize::from(stayed);
+            assert_eq!(*kept, real - i64::from(stayed), "{name}: episode {i}");
         }
-        assert!(real_len.iter().any(|&l| l < 250), "{name}: no early end to drop");
+        assert!(dropped > 0, "{name}: no refused end to drop");
 
         let cut = dir.path().join(format!("{name}cut"));
         let first = cut.join("checkpoints").join("iter-0001");
