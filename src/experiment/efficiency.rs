@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use super::config::{RunConfig, default_eval_cells};
+use super::report::efficiency::median_ratio;
 use crate::data::npz::Npz;
 use crate::eval::coverage::{CoverageCurve, Ratio, efficiency_ratio};
 use crate::{Error, Result};
@@ -137,13 +138,8 @@ pub fn ratios(runs: &[RunCoverage], baselines: &[RunCoverage]) -> Result<(Vec<Ra
         let same: Vec<&RunCoverage> = baselines.iter().filter(|b| b.seed == r.seed).collect();
         out.push(ratio(r, &same)?);
     }
-    let mut v: Vec<f64> = out.iter().map(|r| r.ratio.ratio).collect();
-    v.sort_by(f64::total_cmp);
-    let med = match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    };
+    let rs: Vec<Ratio> = out.iter().map(|r| r.ratio).collect();
+    let med = median_ratio(&rs).map_or(f64::NAN, |(m, _)| m);
     Ok((out, med))
 }
 

@@ -164,28 +164,16 @@ fn bench_env(repeats: usize) -> Result<Vec<Line>> {
         let (h, o, ad) = (e.horizon(), e.obs_dim(), e.act_dim());
         let mut states = vec![0.0; (h + 1) * o];
         let mut actions = vec![0.0; h * ad];
-        let mut rates = vec![];
-        for _ in 0..repeats {
-            let t0 = Instant::now();
-            let mut steps = 0usize;
-            let mut i = 0;
-            while steps < 200_000 || t0.elapsed().as_secs_f64() < 0.3 {
-                let pr = &params[(i % n_ctrl) * p..(i % n_ctrl + 1) * p];
-                steps += policy::rollout::run_episode(
-                    e.as_ref(),
-                    |_, obs, act| ctrl.act(pr, obs, act),
-                    &mut states,
-                    &mut actions,
-                );
-                i += 1;
-            }
-            rates.push(steps as f64 / t0.elapsed().as_secs_f64());
-        }
-        out.push(Line::num(
-            format!("{name}.env_steps_per_s"),
-            median(&rates),
-            "steps/s",
-        ));
+        let rate = steps_per_s(repeats, |i| {
+            let pr = &params[(i % n_ctrl) * p..(i % n_ctrl + 1) * p];
+            policy::rollout::run_episode(
+                e.as_ref(),
+                |_, obs, act| ctrl.act(pr, obs, act),
+                &mut states,
+                &mut actions,
+            )
+        });
+        out.push(Line::num(format!("{name}.env_steps_per_s"), rate, "steps/s"));
     }
     out.push(Line::num(
         "ball_in_cup.env_steps_per_s_open_loop".into(),
@@ -212,24 +200,31 @@ fn bench_bic_open_loop(repeats: usize) -> Result<f64> {
     }
     let mut states = vec![0.0; (h + 1) * o];
     let mut actions = vec![0.0; h * ad];
+    Ok(steps_per_s(repeats, |i| {
+        let seq = &seqs[(i % n_seq) * h * ad..(i % n_seq + 1) * h * ad];
+        policy::rollout::run_episode(
+            e.as_ref(),
+            |t, _, act| act.copy_from_slice(&seq[t * ad..(t + 1) * ad]),
+            &mut states,
+            &mut actions,
+        )
+    }))
+}
+
+/// Median over `repeats` of env steps per second, each repeat running `episode(i)` (which
+/// returns the steps taken) for i = 0, 1, … until at least 200,000 steps and 0.3 s.
+fn steps_per_s(repeats: usize, mut episode: impl FnMut(usize) -> usize) -> f64 {
     let mut rates = vec![];
     for _ in 0..repeats {
         let t0 = Instant::now();
-        let mut steps = 0usize;
-        let mut i = 0;
+        let (mut steps, mut i) = (0usize, 0);
         while steps < 200_000 || t0.elapsed().as_secs_f64() < 0.3 {
-            let seq = &seqs[(i % n_seq) * h * ad..(i % n_seq + 1) * h * ad];
-            steps += policy::rollout::run_episode(
-                e.as_ref(),
-                |t, _, act| act.copy_from_slice(&seq[t * ad..(t + 1) * ad]),
-                &mut states,
-                &mut actions,
-            );
+            steps += episode(i);
             i += 1;
         }
         rates.push(steps as f64 / t0.elapsed().as_secs_f64());
     }
-    Ok(median(&rates))
+    median(&rates)
 }
 
 fn dims(name: &str) -> Result<(usize, usize)> {
