@@ -13,6 +13,8 @@
 pub mod coverage;
 
 use crate::data::TestTrajectories;
+use rayon::prelude::*;
+
 use crate::policy::Controller;
 use crate::{Error, Result};
 
@@ -23,6 +25,31 @@ pub trait ClosedLoop {
     /// Rolls out row `b` of `params` (`B × P`) from row `b` of `init` (`B × obs`) for `steps`
     /// steps, writing every state, the initial one first, into `traj` (`B × (steps+1) × obs`).
     fn rollout(&self, params: &[f64], init: &[f64], steps: usize, traj: &mut [f64]);
+    /// A one-step predictor for up to `cap` rows, if this model's rollouts are deterministic and
+    /// a row's prediction depends on that row alone: then rollouts of different start states and
+    /// lengths can share one batch (see [`prediction_errors`]). `None` (the default): every
+    /// horizon is rolled out on its own through [`ClosedLoop::rollout`].
+    fn row_stepper(&self, _cap: usize) -> Option<Box<dyn RowStepper + '_>> {
+        None
+    }
+}
+
+/// One model step of a batch of independent rows.
+pub trait RowStepper: Send {
+    /// Next states `next (n × obs)` of `obs (n × obs)` under `act (n × act)`, `n <= cap`.
+    fn step(&mut self, obs: &[f64], act: &[f64], next: &mut [f64]);
+}
+
+/// The ensemble's `mean` propagation with a workspace allocated once.
+struct MeanStepper<'m> {
+    prop: crate::model::Propagator<'m>,
+    rng: crate::rng::Rng,
+}
+
+impl RowStepper for MeanStepper<'_> {
+    fn step(&mut self, obs: &[f64], act: &[f64], next: &mut [f64]) {
+        self.prop.step(obs, act, next, &mut self.rng);
+    }
 }
 
 /// The ensemble as a [`ClosedLoop`] model, propagating with `mode`.
@@ -51,6 +78,17 @@ impl ClosedLoop for ModelClosedLoop<'_> {
         let mut fin = vec![0.0; init.len()];
         let spec = crate::model::RolloutSpec::new(&ctrl, params, init, steps).with_mode(self.mode, self.seed);
         crate::model::rollout(self.model, &spec, &mut fin, Some(traj));
+    }
+    /// `mean` only: it draws nothing, and each row's prediction is the same whatever rows share
+    /// its batch (propagate.rs: chunking and the kernels' orientation do not change a row's
+    /// bits), so the batched path gives the bits [`crate::model::rollout`] gives.
+    fn row_stepper(&self, cap: usize) -> Option<Box<dyn RowStepper + '_>> {
+        (self.mode == crate::model::Propagation::Mean).then(|| {
+            Box::new(MeanStepper {
+                prop: crate::model::Propagator::new(self.model, cap, self.mode),
+                rng: crate::rng::rng(self.seed),
+            }) as Box<dyn RowStepper + '_>
+        })
     }
 }
 
@@ -136,7 +174,16 @@ impl PredictionErrors {
 /// Largest batch of rollouts sent through the model at once (bounds memory, not results).
 const MAX_BATCH: usize = 8192;
 
+/// Rows per controller task of the batched path (as in [`crate::model::rollout`]).
+const CTRL_ROWS: usize = 32;
+
 /// The study's prediction errors of `model` on `test`, at horizons `ns` (e.g. `[1, 20]`) and full.
+///
+/// With a [`ClosedLoop::row_stepper`], every start state is one rollout as long as the longest
+/// horizon it serves (from `s_0`: the full horizon, which also gives its n-step predictions), and
+/// all of them stream through one batch: a finished row takes the next start in its place, so
+/// the full-horizon rollouts run alongside the n-step ones instead of as a thin batch of their
+/// own. The errors are the same bits as rolling every horizon out separately.
 pub fn prediction_errors(
     model: &dyn ClosedLoop,
     test: &TestTrajectories,
@@ -166,19 +213,57 @@ pub fn prediction_errors(
             ),
         ));
     }
-    let mut horizons = vec![];
+    let t_max = test.steps.iter().copied().max().unwrap_or(0);
+    // A 0-step horizon has nothing to step (its prediction is the start state): the per-horizon
+    // path handles it.
+    let batched = if ns.contains(&0) {
+        None
+    } else {
+        let jobs = Jobs::new(test, ns);
+        model.row_stepper(jobs.cap()).map(|st| (jobs, st))
+    };
+    let (preds, traj) = match batched {
+        Some((jobs, mut st)) => stream(&ctrl, st.as_mut(), test, ns, &jobs, t_max),
+        None => per_horizon(model, test, ns, t_max),
+    };
+    let mut horizons: Vec<HorizonError> = ns
+        .iter()
+        .zip(&preds)
+        .map(|(&n, p)| nstep_error(test, n, p))
+        .collect();
+    let (full, along, full_per_trajectory) = full_error(test, t_max, &traj);
+    horizons.push(full);
+    Ok(PredictionErrors {
+        horizons,
+        trajectories: test.n,
+        along,
+        full_per_trajectory,
+    })
+}
+
+/// Every `(trajectory, start time)` with `t + n <= T`, in order.
+fn starts(test: &TestTrajectories, n: usize) -> impl Iterator<Item = (usize, usize)> + '_ {
+    (0..test.n).flat_map(move |i| {
+        // Checked: a horizon near usize::MAX must select nothing, not wrap around.
+        (0..=test.steps[i])
+            .filter(move |&t| t.checked_add(n).is_some_and(|end| end <= test.steps[i]))
+            .map(move |t| (i, t))
+    })
+}
+
+/// Rolls every horizon out on its own: the n-step predictions (`starts × obs` per horizon, in
+/// the order of [`starts`]) and the full-horizon trajectories (`n × (t_max + 1) × obs`).
+fn per_horizon(
+    model: &dyn ClosedLoop,
+    test: &TestTrajectories,
+    ns: &[usize],
+    t_max: usize,
+) -> (Vec<Vec<f64>>, Vec<f64>) {
+    let o = test.obs_dim;
+    let mut preds = vec![];
     for &n in ns {
-        // Every (trajectory, start time) with t + n <= T.
-        let starts: Vec<(usize, usize)> = (0..test.n)
-            .flat_map(|i| {
-                // Checked: a horizon near usize::MAX must select nothing, not wrap around.
-                (0..=test.steps[i])
-                    .filter(move |&t| t.checked_add(n).is_some_and(|end| end <= test.steps[i]))
-                    .map(move |t| (i, t))
-            })
-            .collect();
-        let mut abs = Vec::with_capacity(starts.len() * o);
-        let mut per_dim = vec![0.0; o];
+        let starts: Vec<(usize, usize)> = starts(test, n).collect();
+        let mut pred = Vec::with_capacity(starts.len() * o);
         for chunk in starts.chunks(MAX_BATCH) {
             let mut start = Vec::with_capacity(chunk.len() * o);
             let mut params = Vec::with_capacity(chunk.len() * test.n_params);
@@ -188,38 +273,211 @@ pub fn prediction_errors(
             }
             let mut traj = vec![0.0; chunk.len() * (n + 1) * o];
             model.rollout(&params, &start, n, &mut traj);
-            for (b, &(i, t)) in chunk.iter().enumerate() {
-                let real = &test.states_of(i)[(t + n) * o..(t + n + 1) * o];
-                let pred = &traj[(b * (n + 1) + n) * o..(b * (n + 1) + n + 1) * o];
-                for d in 0..o {
-                    let e = (pred[d] - real[d]).abs();
-                    abs.push(e);
-                    per_dim[d] += e;
-                }
+            for b in 0..chunk.len() {
+                pred.extend_from_slice(&traj[(b * (n + 1) + n) * o..(b * (n + 1) + n + 1) * o]);
             }
         }
-        let count = starts.len().max(1) as f64;
-        per_dim.iter_mut().for_each(|x| *x /= count);
-        horizons.push(HorizonError {
-            horizon: n.to_string(),
-            stats: Stats::of(&abs),
-            per_dim,
-        });
+        preds.push(pred);
     }
-
-    // Full horizon: every trajectory from its reset state for its own length.
-    let t_max = test.steps.iter().copied().max().unwrap_or(0);
+    // Full horizon: every trajectory from its reset state for the longest length.
     let mut start = Vec::with_capacity(test.n * o);
     for i in 0..test.n {
         start.extend_from_slice(&test.states_of(i)[..o]);
     }
+    let mut traj = vec![0.0; test.n * (t_max + 1) * o];
+    model.rollout(&test.params, &start, t_max, &mut traj);
+    (preds, traj)
+}
+
+/// The rollouts of the batched path: one per start state that some horizon needs.
+struct Jobs {
+    /// `(trajectory, start time, steps)`, longest first.
+    list: Vec<(usize, usize, usize)>,
+    /// Row-steps of all of them.
+    work: usize,
+}
+
+impl Jobs {
+    fn new(test: &TestTrajectories, ns: &[usize]) -> Self {
+        let mut list = Vec::new();
+        for i in 0..test.n {
+            let len = test.steps[i];
+            for t in 0..len {
+                // From s_0 the full horizon (at least every n-step horizon that fits); elsewhere
+                // the longest horizon that fits.
+                let h = if t == 0 {
+                    len
+                } else {
+                    ns.iter()
+                        .copied()
+                        .filter(|&n| t.checked_add(n).is_some_and(|end| end <= len))
+                        .max()
+                        .unwrap_or(0)
+                };
+                if h > 0 {
+                    list.push((i, t, h));
+                }
+            }
+        }
+        // Longest first, so that no long rollout is left running alone at the end.
+        list.sort_by_key(|&(i, t, h)| (std::cmp::Reverse(h), i, t));
+        let work = list.iter().map(|j| j.2).sum();
+        Self { list, work }
+    }
+
+    /// Rows per batch: enough for the work to take about as many steps as the longest rollout
+    /// (more would leave it running alone), whole rollout chunks, at most [`MAX_BATCH`].
+    fn cap(&self) -> usize {
+        let longest = self.list.first().map_or(1, |j| j.2);
+        let rows = self.work.div_ceil(longest).max(1);
+        rows.next_multiple_of(crate::model::propagate::CHUNK)
+            .min(MAX_BATCH)
+            .min(self.list.len().max(1))
+    }
+}
+
+/// The batched path: every job of `jobs` streamed through `cap` rows of `st`; returns what
+/// [`per_horizon`] returns, the same bits when the rows are independent.
+fn stream(
+    ctrl: &Controller,
+    st: &mut dyn RowStepper,
+    test: &TestTrajectories,
+    ns: &[usize],
+    jobs: &Jobs,
+    t_max: usize,
+) -> (Vec<Vec<f64>>, Vec<f64>) {
+    let (o, a, np) = (ctrl.obs_dim, ctrl.act_dim, ctrl.n_params());
+    let tl = (t_max + 1) * o;
+    // Where start (i, t) of horizon h goes: offset[h][i] + t (the order of `starts`).
+    let offsets: Vec<Vec<usize>> = ns
+        .iter()
+        .map(|&n| {
+            let mut acc = 0;
+            (0..test.n)
+                .map(|i| {
+                    let here = acc;
+                    acc += (test.steps[i] + 1).saturating_sub(n);
+                    here
+                })
+                .collect()
+        })
+        .collect();
+    let mut preds: Vec<Vec<f64>> = ns
+        .iter()
+        .map(|&n| vec![0.0; starts(test, n).count() * o])
+        .collect();
+    let mut traj = vec![0.0; test.n * tl];
+    for i in 0..test.n {
+        traj[i * tl..i * tl + o].copy_from_slice(&test.states_of(i)[..o]);
+    }
+    let cap = jobs.cap();
+    let mut obs = vec![0.0; cap * o];
+    let mut next = vec![0.0; cap * o];
+    let mut act = vec![0.0; cap * a];
+    let mut params = vec![0.0; cap * np];
+    // Per row: (job, steps done).
+    let mut rows: Vec<(usize, usize)> = Vec::with_capacity(cap);
+    let mut queued = 0;
+    let load = |r: usize, j: usize, obs: &mut [f64], params: &mut [f64]| {
+        let (i, t, _) = jobs.list[j];
+        obs[r * o..(r + 1) * o].copy_from_slice(&test.states_of(i)[t * o..(t + 1) * o]);
+        params[r * np..(r + 1) * np].copy_from_slice(test.params_of(i));
+    };
+    while queued < jobs.list.len().min(cap) {
+        load(queued, queued, &mut obs, &mut params);
+        rows.push((queued, 0));
+        queued += 1;
+    }
+    let body = || {
+        while !rows.is_empty() {
+            let n = rows.len();
+            act[..n * a]
+                .par_chunks_mut(CTRL_ROWS * a)
+                .zip(obs[..n * o].par_chunks(CTRL_ROWS * o))
+                .zip(params[..n * np].par_chunks(CTRL_ROWS * np))
+                .for_each(|((ac, s), pr)| {
+                    ctrl.act_batch(pr, s, ac);
+                    for x in ac {
+                        *x = x.clamp(-1.0, 1.0);
+                    }
+                });
+            st.step(&obs[..n * o], &act[..n * a], &mut next[..n * o]);
+            std::mem::swap(&mut obs, &mut next);
+            // Record, then refill finished rows from the queue; rows left empty are compacted.
+            let mut live = 0;
+            for r in 0..n {
+                let (j, k) = rows[r];
+                let (i, t, h) = jobs.list[j];
+                let k = k + 1;
+                let s = &obs[r * o..(r + 1) * o];
+                for (hi, &nh) in ns.iter().enumerate() {
+                    if nh == k {
+                        let at = (offsets[hi][i] + t) * o;
+                        preds[hi][at..at + o].copy_from_slice(s);
+                    }
+                }
+                if t == 0 {
+                    traj[i * tl + k * o..i * tl + (k + 1) * o].copy_from_slice(s);
+                }
+                let keep = if k < h {
+                    Some((j, k))
+                } else if queued < jobs.list.len() {
+                    load(r, queued, &mut obs, &mut params);
+                    queued += 1;
+                    Some((queued - 1, 0))
+                } else {
+                    None
+                };
+                if let Some(state) = keep {
+                    if live != r {
+                        obs.copy_within(r * o..(r + 1) * o, live * o);
+                        params.copy_within(r * np..(r + 1) * np, live * np);
+                    }
+                    rows[live] = state;
+                    live += 1;
+                }
+            }
+            rows.truncate(live);
+        }
+    };
+    // On a pool thread, so that the per-step fork-joins are cheap.
+    rayon::join(body, || ());
+    (preds, traj)
+}
+
+/// The n-step error from the predictions of every start (in the order of [`starts`]).
+fn nstep_error(test: &TestTrajectories, n: usize, pred: &[f64]) -> HorizonError {
+    let o = test.obs_dim;
+    let mut abs = Vec::with_capacity(pred.len());
+    let mut per_dim = vec![0.0; o];
+    let mut count = 0usize;
+    for ((i, t), p) in starts(test, n).zip(pred.chunks_exact(o)) {
+        let real = &test.states_of(i)[(t + n) * o..(t + n + 1) * o];
+        for d in 0..o {
+            let e = (p[d] - real[d]).abs();
+            abs.push(e);
+            per_dim[d] += e;
+        }
+        count += 1;
+    }
+    let count = count.max(1) as f64;
+    per_dim.iter_mut().for_each(|x| *x /= count);
+    HorizonError {
+        horizon: n.to_string(),
+        stats: Stats::of(&abs),
+        per_dim,
+    }
+}
+
+/// The full-horizon error, the mean error along the rollouts and each trajectory's final error,
+/// from the full-horizon rollouts `traj (n × (t_max + 1) × obs)`.
+fn full_error(test: &TestTrajectories, t_max: usize, traj: &[f64]) -> (HorizonError, Vec<f64>, Vec<f64>) {
+    let o = test.obs_dim;
     let mut full = vec![f64::NAN; test.n];
     let mut full_dim = vec![0.0; o];
     let mut along_sum = vec![0.0; t_max + 1];
     let mut along_cnt = vec![0usize; t_max + 1];
     along_cnt[0] = test.n;
-    let mut traj = vec![0.0; test.n * (t_max + 1) * o];
-    model.rollout(&test.params, &start, t_max, &mut traj);
     for b in 0..test.n {
         for k in 1..=test.steps[b] {
             let s = &traj[(b * (t_max + 1) + k) * o..(b * (t_max + 1) + k + 1) * o];
@@ -251,17 +509,12 @@ pub fn prediction_errors(
         .zip(&along_cnt)
         .map(|(s, &c)| if c > 0 { s / c as f64 } else { f64::NAN })
         .collect();
-    horizons.push(HorizonError {
+    let h = HorizonError {
         horizon: "full".into(),
         stats: Stats::of(&full),
         per_dim: full_dim,
-    });
-    Ok(PredictionErrors {
-        horizons,
-        trajectories: test.n,
-        along,
-        full_per_trajectory: full,
-    })
+    };
+    (h, along, full)
 }
 
 #[cfg(test)]

@@ -169,6 +169,7 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: Option<&TestTrajector
             extras: vec![],
             transitions: 0,
             train_epochs: 0,
+            train_attempts: 0,
             train_holdout_loss: f64::NAN,
             test_trajectories: 0,
             horizons: vec![],
@@ -247,6 +248,7 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: Option<&TestTrajector
             .collect(),
         transitions,
         train_epochs: s.epochs,
+        train_attempts: s.attempts,
         train_holdout_loss: s.holdout_loss,
         test_trajectories: test.n,
         horizons: pe

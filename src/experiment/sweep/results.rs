@@ -77,6 +77,9 @@ pub struct CellResult {
     /// Transitions in the initial data.
     pub transitions: usize,
     pub train_epochs: usize,
+    /// Training attempts the retrain rule made (`model.retrain_until_negative_holdout`).
+    #[serde(default = "one")]
+    pub train_attempts: usize,
     #[serde(with = "crate::experiment::nullable")]
     pub train_holdout_loss: f64,
     /// Test trajectories the errors are measured on.
@@ -108,6 +111,10 @@ pub struct CellResult {
     /// matches the sweep (its base configuration, mbns or the environment changed) is rerun.
     #[serde(default)]
     pub identity: String,
+}
+
+fn one() -> usize {
+    1
 }
 
 fn model_name() -> String {
