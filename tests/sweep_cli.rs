@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
-use common::{mbns, ok, s};
+use common::{mbns, mbns_threads, ok, s};
 
 const GRID: &str = r#"
 seed = 7
@@ -102,6 +102,13 @@ fn shards_resume_user_test_set_and_plots_agree() {
     for p in &plots {
         check_png(p);
     }
+
+    // One thread: the 16 cells share the global pool instead of running one per thread
+    // (exec.rs, cell_workers); the same results.
+    let a1 = t.join("a1");
+    ok(&mbns_threads(&["sweep", s(&cfg), "--out", s(&a1), "--quiet"], 1));
+    ok(&mbns(&["report", s(&a1), "--quiet", "--no-plots"]));
+    assert_eq!(std::fs::read_to_string(a1.join("results.csv")).unwrap(), csv_a);
 
     // Three shards run concurrently into one folder.
     let b = t.join("b");

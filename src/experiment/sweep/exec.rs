@@ -124,23 +124,28 @@ pub fn run(
         std::fs::remove_dir_all(&cell_dir).map_err(|e| Error::io(&cell_dir, e))?;
     }
     progress.begin(pending.len(), skipped);
-    let errors: Vec<Error> = pending
-        .par_iter()
-        .with_max_len(1)
-        .filter_map(|c| {
-            let r = (|| {
-                let r = run_cell(sw, c, dir, tests.get(&c.env))?;
-                let p = result_path(dir, &c.id);
-                let folder = p.parent().unwrap_or(dir);
-                std::fs::create_dir_all(folder).map_err(|e| Error::io(folder, e))?;
-                write_json(&p, &r)?;
-                progress.cell(&r);
-                Ok::<_, Error>(())
-            })();
-            r.err()
-                .map(|e| Error::context(format!("cell {} ({})", c.index, c.id), e))
-        })
-        .collect();
+    let one = |c: &Cell| -> Result<()> {
+        let r = run_cell(sw, c, dir, tests.get(&c.env))?;
+        let p = result_path(dir, &c.id);
+        let folder = p.parent().unwrap_or(dir);
+        std::fs::create_dir_all(folder).map_err(|e| Error::io(folder, e))?;
+        write_json(&p, &r)?;
+        progress.cell(&r);
+        Ok(())
+    };
+    let one = |c: &Cell| one(c).map_err(|e| Error::context(format!("cell {} ({})", c.index, c.id), e));
+    let errors: Vec<Error> = if let Some(workers) = cell_workers(pending.len()) {
+        cells_per_worker(&pending, workers, &one)?
+    } else {
+        pending
+            .par_iter()
+            .with_max_len(1)
+            .filter_map(|c| one(c).err().map(|e| (c.index, e)))
+            .collect::<Vec<_>>()
+    }
+    .into_iter()
+    .map(|(_, e)| e)
+    .collect();
     if let Some(e) = errors.into_iter().next() {
         return Err(e);
     }
@@ -149,6 +154,54 @@ pub fn run(
         skipped,
         ran: pending.len(),
     })
+}
+
+/// Cells at least this many times the threads run one per thread, single-threaded inside.
+const CELLS_PER_THREAD: usize = 4;
+
+/// Threads that each run whole cells on a one-thread pool, when there are enough cells for
+/// every thread (`None`: the cells share the global pool, parallel inside too). On 2 cores one
+/// cell per core beat cells with 2-thread kernels (README, "Reproducing the study"): a cell's
+/// fork-joins (members, rollout steps) wait for the slower thread, most of all on a loaded
+/// machine, and with bf16 kernels each fork-join holds little work.
+fn cell_workers(pending: usize) -> Option<usize> {
+    let threads = rayon::current_num_threads();
+    (threads > 1 && pending >= CELLS_PER_THREAD * threads).then_some(threads)
+}
+
+/// Runs `cells` on `workers` threads, each taking the next cell in order on its own one-thread
+/// rayon pool (results do not depend on the thread count). Returns the failed cells' errors in
+/// cell order.
+fn cells_per_worker(
+    cells: &[&Cell],
+    workers: usize,
+    one: &(dyn Fn(&Cell) -> Result<()> + Sync),
+) -> Result<Vec<(usize, Error)>> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let failed = std::sync::Mutex::new(Vec::new());
+    let pools = (0..workers)
+        .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(|e| Error::invalid("sweep", format!("cannot start the worker threads: {e}")))?;
+    std::thread::scope(|s| {
+        for pool in &pools {
+            s.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(c) = cells.get(k) else { break };
+                    if let Err(e) = pool.install(|| one(c)) {
+                        failed
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .push((c.index, e));
+                    }
+                }
+            });
+        }
+    });
+    let mut failed = failed.into_inner().unwrap_or_else(|p| p.into_inner());
+    failed.sort_by_key(|f| f.0);
+    Ok(failed)
 }
 
 /// Writes `sweep.json` once: the first shard links it into place atomically; the others (and
