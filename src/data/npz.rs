@@ -954,6 +954,34 @@ mod tests {
     }
 
     #[test]
+    fn npz_is_stored_by_default_and_deflated_on_request() {
+        let dir = tempfile::tempdir().unwrap();
+        let data: Vec<f64> = (0..4096).map(|i| (i % 7) as f64).collect();
+        let arrays = [
+            ("x", Array::f64(&[64, 64], data.clone())),
+            ("s", Array::string("arm")),
+        ];
+        let (stored, deflated) = (dir.path().join("s.npz"), dir.path().join("d.npz"));
+        write_npz(&stored, &arrays).unwrap();
+        write_npz_with(&deflated, &arrays, Compression::Deflated).unwrap();
+        for (p, want) in [
+            (&stored, zip::CompressionMethod::Stored),
+            (&deflated, zip::CompressionMethod::Deflated),
+        ] {
+            let mut z = zip::ZipArchive::new(File::open(p).unwrap()).unwrap();
+            for i in 0..z.len() {
+                let f = z.by_index(i).unwrap();
+                assert_eq!(f.compression(), want, "{} in {}", f.name(), p.display());
+            }
+            assert_eq!(Npz::read(p).unwrap().floats("x").unwrap().1, data);
+        }
+        // Stored, the archive is the arrays' bytes plus headers: writing it is a copy.
+        let len = std::fs::metadata(&stored).unwrap().len();
+        assert!(len > 8 * 4096 && len < 8 * 4096 + 1024, "{len} bytes");
+        assert!(std::fs::metadata(&deflated).unwrap().len() < len / 4);
+    }
+
+    #[test]
     fn npy_round_trip_and_params() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("p.npy");
