@@ -160,10 +160,10 @@ pub fn run(
 const CELLS_PER_THREAD: usize = 4;
 
 /// Threads that each run whole cells on a one-thread pool, when there are enough cells for
-/// every thread (`None`: the cells share the global pool, parallel inside too). On 2 cores one
-/// cell per core beat cells with 2-thread kernels (README, "Reproducing the study"): a cell's
-/// fork-joins (members, rollout steps) wait for the slower thread, most of all on a loaded
-/// machine, and with bf16 kernels each fork-join holds little work.
+/// every thread (`None`: the cells share the global pool, parallel inside too). A cell on one
+/// thread has no fork-joins (members, rollout steps) waiting for a thread another process has
+/// taken; on 2 cores it measured the same CPU time as 2-thread kernels, the wall clock within
+/// the noise of a loaded machine (README, "Reproducing the study").
 fn cell_workers(pending: usize) -> Option<usize> {
     let threads = rayon::current_num_threads();
     (threads > 1 && pending >= CELLS_PER_THREAD * threads).then_some(threads)
