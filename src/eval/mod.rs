@@ -8,13 +8,14 @@
 //! - full-horizon error: one rollout from `s_0` for `T` steps; the Euclidean norm of
 //!   `s_hat_T - s_T`, one value per trajectory.
 //!
-//! All start states of all trajectories go through the model as one batch per step.
+//! All start states of all trajectories, and the full-horizon rollouts with them, stream through
+//! the model as one batch (see [`prediction_errors`]).
 
 pub mod coverage;
 
-use crate::data::TestTrajectories;
 use rayon::prelude::*;
 
+use crate::data::TestTrajectories;
 use crate::policy::Controller;
 use crate::{Error, Result};
 
