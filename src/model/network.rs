@@ -325,15 +325,15 @@ pub struct MemberWork {
     pub bf: Bf16Work,
 }
 
-/// Scratch of the bf16 path: packed operands and the padded product of one matmul at a time.
+/// Scratch of the bf16 path: the packed operands of one matmul at a time (see
+/// `kernels::bf16` for their tile-panel layout).
 #[derive(Debug, Clone)]
 pub struct Bf16Work {
     path: Bf16Path,
-    /// bf16 pairs as words (see `bf16::as_u16`).
+    /// A panel (bf16, held as pairs in words so that it is 4-byte aligned).
     a: Vec<u32>,
+    /// B panel.
     b: Vec<u32>,
-    c: Vec<f32>,
-    tmp: Vec<u32>,
     /// If set, the weights are taken to stay fixed for this work's lifetime (propagation): each
     /// layer's packed weights are kept in `wv` after their first use.
     pub fixed_weights: bool,
@@ -346,8 +346,6 @@ impl Default for Bf16Work {
             path: Bf16Path::detect(),
             a: vec![],
             b: vec![],
-            c: vec![],
-            tmp: vec![],
             fixed_weights: false,
             wv: vec![],
         }
@@ -371,7 +369,7 @@ fn grow<T: Default + Clone>(v: &mut Vec<T>, n: usize) {
     }
 }
 
-/// bf16 `dst (n × cols) = a (n × fan_in) @ W[:, ..cols]` (no bias) for layer `l`, the
+/// bf16 `dst (n × cols) = epilogue(a (n × fan_in) @ W[:, ..cols])` for layer `l`, the
 /// member's layer `idx` (the key of the fixed-weights cache; `cols` must be the same on every
 /// call with that key).
 #[allow(clippy::too_many_arguments)]
@@ -384,20 +382,19 @@ fn matmul_bf16(
     n: usize,
     cols: usize,
     dst: &mut [f32],
+    epi: bf16::Epilogue,
 ) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(cols));
     let Bf16Work {
         path,
         a: pa,
         b: pb,
-        c,
         fixed_weights,
         wv,
-        ..
     } = bf;
     grow(pa, mp * kp / 2);
     let pa = bf16::as_u16_mut(pa);
-    bf16::pack_rows(a, n, l.fan_in, l.fan_in, pa, mp, kp);
+    bf16::pack_a(a, n, l.fan_in, l.fan_in, pa, mp, kp);
     let w = &p[l.w..l.b];
     let b: &[u32] = if *fixed_weights {
         if wv.len() <= idx {
@@ -405,22 +402,27 @@ fn matmul_bf16(
         }
         if wv[idx].is_empty() {
             wv[idx] = vec![0; kp / 2 * np];
-            bf16::pack_pairs(w, l.fan_in, cols, l.fan_out, &mut wv[idx], kp, np);
+            bf16::pack_b(w, l.fan_in, cols, l.fan_out, &mut wv[idx], kp, np);
         }
         &wv[idx]
     } else {
         grow(pb, kp / 2 * np);
-        bf16::pack_pairs(w, l.fan_in, cols, l.fan_out, pb, kp, np);
+        bf16::pack_b(w, l.fan_in, cols, l.fan_out, pb, kp, np);
         pb
     };
-    grow(c, mp * np);
-    bf16::gemm(*path, pa, kp, b, np, c, np, mp, np, kp);
-    for (d, s) in dst[..n * cols].chunks_exact_mut(cols).zip(c.chunks_exact(np)) {
-        d.copy_from_slice(&s[..cols]);
-    }
+    let shape = bf16::Shape {
+        m: mp,
+        n: np,
+        k: kp,
+        rows: n,
+        cols,
+        ldc: cols,
+    };
+    bf16::gemm(*path, pa, b, dst, shape, epi);
 }
 
-/// The bf16 version of [`linear`]; layer `idx` of the member (for the fixed-weights cache).
+/// The bf16 version of [`linear`] (bias and ReLU applied as each tile is stored); layer `idx` of
+/// the member (for the fixed-weights cache).
 #[allow(clippy::too_many_arguments)]
 fn linear_bf16(
     bf: &mut Bf16Work,
@@ -432,8 +434,11 @@ fn linear_bf16(
     dst: &mut [f32],
     relu: bool,
 ) {
-    matmul_bf16(bf, p, l, idx, a, n, l.fan_out, dst);
-    simd::bias_act(&mut dst[..n * l.fan_out], &p[l.b..l.end()], relu);
+    let epi = bf16::Epilogue {
+        bias: Some(&p[l.b..l.end()]),
+        relu,
+    };
+    matmul_bf16(bf, p, l, idx, a, n, l.fan_out, dst, epi);
 }
 
 /// After [`forward_hidden`] in bf16: the first `cols` outputs of the last layer without bias,
@@ -450,72 +455,58 @@ pub(crate) fn head_cols_bf16(
     let last = layout.len() - 1;
     let a = if last == 0 { x } else { &w.acts[last - 1] };
     // Its own cache key: the packed weights hold only `cols` columns.
-    matmul_bf16(&mut w.bf, p, &layout[last], layout.len(), a, n, cols, dst);
+    let epi = bf16::Epilogue::default();
+    matmul_bf16(&mut w.bf, p, &layout[last], layout.len(), a, n, cols, dst, epi);
 }
 
 /// bf16 `gw (fan_in × fan_out) = aᵀ g` for `a (n × fan_in)`, `g (n × fan_out)`.
 fn weight_grad_bf16(bf: &mut Bf16Work, l: &LayerLayout, a: &[f32], g: &[f32], n: usize, gw: &mut [f32]) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
     grow(&mut bf.a, kp * mp / 2);
-    bf16::pack_rows_t(a, n, l.fan_in, l.fan_in, &mut bf.a, mp, kp, &mut bf.tmp);
+    bf16::pack_a_t(a, n, l.fan_in, l.fan_in, bf16::as_u16_mut(&mut bf.a), mp, kp);
     grow(&mut bf.b, mp / 2 * np);
-    bf16::pack_pairs(g, n, l.fan_out, l.fan_out, &mut bf.b, mp, np);
-    grow(&mut bf.c, kp * np);
+    bf16::pack_b(g, n, l.fan_out, l.fan_out, &mut bf.b, mp, np);
+    let shape = bf16::Shape {
+        m: kp,
+        n: np,
+        k: mp,
+        rows: l.fan_in,
+        cols: l.fan_out,
+        ldc: l.fan_out,
+    };
     bf16::gemm(
         bf.path,
         bf16::as_u16(&bf.a),
-        mp,
         &bf.b,
-        np,
-        &mut bf.c,
-        np,
-        kp,
-        np,
-        mp,
+        gw,
+        shape,
+        bf16::Epilogue::default(),
     );
-    for (d, s) in gw[..l.fan_in * l.fan_out]
-        .chunks_exact_mut(l.fan_out)
-        .zip(bf.c.chunks_exact(np))
-    {
-        d.copy_from_slice(&s[..l.fan_out]);
-    }
 }
 
 /// bf16 `da (n × fan_in) = g Wᵀ` for `g (n × fan_out)`.
 fn input_grad_bf16(bf: &mut Bf16Work, p: &[f32], l: &LayerLayout, g: &[f32], n: usize, da: &mut [f32]) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
     grow(&mut bf.a, mp * np / 2);
-    bf16::pack_rows(g, n, l.fan_out, l.fan_out, bf16::as_u16_mut(&mut bf.a), mp, np);
+    bf16::pack_a(g, n, l.fan_out, l.fan_out, bf16::as_u16_mut(&mut bf.a), mp, np);
     grow(&mut bf.b, np / 2 * kp);
-    bf16::pack_pairs_t(
-        &p[l.w..l.b],
-        l.fan_in,
-        l.fan_out,
-        l.fan_out,
-        &mut bf.b,
-        kp,
-        np,
-        &mut bf.tmp,
-    );
-    grow(&mut bf.c, mp * kp);
+    bf16::pack_b_t(&p[l.w..l.b], l.fan_in, l.fan_out, l.fan_out, &mut bf.b, kp, np);
+    let shape = bf16::Shape {
+        m: mp,
+        n: kp,
+        k: np,
+        rows: n,
+        cols: l.fan_in,
+        ldc: l.fan_in,
+    };
     bf16::gemm(
         bf.path,
         bf16::as_u16(&bf.a),
-        np,
         &bf.b,
-        kp,
-        &mut bf.c,
-        kp,
-        mp,
-        kp,
-        np,
+        da,
+        shape,
+        bf16::Epilogue::default(),
     );
-    for (d, s) in da[..n * l.fan_in]
-        .chunks_exact_mut(l.fan_in)
-        .zip(bf.c.chunks_exact(kp))
-    {
-        d.copy_from_slice(&s[..l.fan_in]);
-    }
 }
 
 /// One layer forward in `precision`.

@@ -1,6 +1,17 @@
-//! bf16 matmuls with f32 accumulation: `C = A @ B` with `A` row-major bf16 and `B` in the
-//! pair-interleaved layout of AMX / `vdpbf16ps` (row `p` holds, per column `j`, the bf16 pair
-//! `B[2p][j], B[2p+1][j]` as one 32-bit word), every dimension padded to a multiple of 32.
+//! bf16 matmuls with f32 accumulation: `C = A @ B` with both operands packed, once per matmul
+//! (or once per model, for fixed weights), into *tile panels*: every 16 × 64-byte AMX tile of an
+//! operand is one contiguous KiB, tiles in the order the kernel reads them. A tile load then
+//! touches 16 consecutive cache lines (row-strided operands put a whole panel of 256 rows into 2–4
+//! L1 sets, so every load missed L1), and the hardware prefetcher sees one stream per operand.
+//!
+//! - `A (m × k)` bf16: tile `(i/16, c/32)` holds rows `i..i+16`, depths `c..c+32`, row-major; the
+//!   tiles of one 16-row strip are consecutive ([`a_index`]).
+//! - `B (k × n)` in the pair-interleaved layout of AMX / `vdpbf16ps`: pair row `p` holds, per
+//!   column `j`, the bf16 pair `B[2p][j], B[2p+1][j]` as one 32-bit word; tile `(j/16, p/16)` holds
+//!   16 pair rows × 16 columns, the tiles of one 16-column strip consecutive ([`b_index`]).
+//!
+//! Every dimension is padded to a multiple of 32. The product is stored straight into the
+//! caller's (unpadded) `C`, with an optional bias + ReLU applied to each tile while it is in L1.
 //!
 //! Two paths: AMX tiles (`tdpbf16ps`, 2 × 2 tiles of 16 × 16 per block) where the CPU and OS
 //! allow it, else a portable loop. Both see the same bf16 inputs; they differ only in the order
@@ -12,10 +23,27 @@ use crate::model::simd::simd_fn;
 /// Padding granularity of every dimension.
 pub const PAD: usize = 32;
 
+/// u16 per A tile (16 rows × 32 bf16).
+const TA: usize = 512;
+/// Words per B tile (16 pair rows × 16 columns).
+const TB: usize = 256;
+
 /// `n` rounded up to a multiple of [`PAD`].
 #[inline]
 pub fn pad(n: usize) -> usize {
     n.div_ceil(PAD) * PAD
+}
+
+/// Position of element `(i, c)` in the A panel of a `_ × kp` operand.
+#[inline(always)]
+pub fn a_index(kp: usize, i: usize, c: usize) -> usize {
+    ((i / 16) * (kp / 32) + c / 32) * TA + (i % 16) * 32 + c % 32
+}
+
+/// Position of pair word `(p, j)` in the B panel of a `kp × _` operand.
+#[inline(always)]
+pub fn b_index(kp: usize, p: usize, j: usize) -> usize {
+    ((j / 16) * (kp / 32) + p / 16) * TB + (p % 16) * 16 + j % 16
 }
 
 /// `x` rounded to bf16 (nearest, ties to even), as `vcvtneps2bf16` does for finite values.
@@ -34,45 +62,152 @@ pub fn from_bf16(h: u16) -> f32 {
     f32::from_bits((h as u32) << 16)
 }
 
+/// The pair word of two values.
+#[inline(always)]
+fn pair(lo: f32, hi: f32) -> u32 {
+    to_bf16(lo) as u32 | (to_bf16(hi) as u32) << 16
+}
+
 simd_fn! {
-/// `dst (rp × cp)` = `src (rows × cols, row stride ld)` in bf16, zero-padded.
-pub fn pack_rows(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16], rp: usize, cp: usize) {
-    assert!(rows <= rp && cols <= cp && dst.len() >= rp * cp);
+/// A panel `(rp × cp)` of `src (rows × cols, row stride ld)` in bf16, zero-padded: the `A`
+/// operand of `src @ B`.
+pub fn pack_a(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16], rp: usize, cp: usize) {
+    assert!(rows <= rp && cols <= cp && rp.is_multiple_of(16) && cp.is_multiple_of(32));
+    assert!(dst.len() >= rp * cp && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
+    let kt = cp / 32;
     for r in 0..rp {
-        let d = &mut dst[r * cp..(r + 1) * cp];
-        if r < rows {
-            for (o, &v) in d.iter_mut().zip(&src[r * ld..r * ld + cols]) {
-                *o = to_bf16(v);
+        for t in 0..kt {
+            let d = &mut dst[((r / 16) * kt + t) * TA + (r % 16) * 32..][..32];
+            let c0 = t * 32;
+            let w = if r < rows { cols.saturating_sub(c0).min(32) } else { 0 };
+            if w > 0 {
+                for (o, &v) in d[..w].iter_mut().zip(&src[r * ld + c0..r * ld + c0 + w]) {
+                    *o = to_bf16(v);
+                }
             }
-            d[cols..].fill(0);
-        } else {
-            d.fill(0);
+            d[w..].fill(0);
         }
     }
 }
 }
 
 simd_fn! {
-/// `dst (rp/2 × cp)` words: `dst[p][j] = (src[2p][j], src[2p+1][j])` of `src (rows × cols,
-/// row stride ld)` in bf16, zero-padded: the `B` operand of `A @ src`.
-pub fn pack_pairs(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32], rp: usize, cp: usize) {
-    assert!(rows <= rp && cols <= cp && rp.is_multiple_of(2) && dst.len() >= rp / 2 * cp);
+/// B panel `(rp × cp)` of `src (rows × cols, row stride ld)` in bf16 pairs, zero-padded: the
+/// `B` operand of `A @ src`.
+pub fn pack_b(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32], rp: usize, cp: usize) {
+    assert!(rows <= rp && cols <= cp && rp.is_multiple_of(32) && cp.is_multiple_of(16));
+    assert!(dst.len() >= rp / 2 * cp && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
+    let kt = rp / 32;
     for p in 0..rp / 2 {
-        let d = &mut dst[p * cp..(p + 1) * cp];
         let (r0, r1) = (2 * p, 2 * p + 1);
-        if r1 < rows {
-            let (s0, s1) = (&src[r0 * ld..r0 * ld + cols], &src[r1 * ld..r1 * ld + cols]);
-            for ((o, &a), &b) in d.iter_mut().zip(s0).zip(s1) {
-                *o = to_bf16(a) as u32 | (to_bf16(b) as u32) << 16;
+        for t in 0..cp / 16 {
+            let d = &mut dst[(t * kt + p / 16) * TB + (p % 16) * 16..][..16];
+            let j0 = t * 16;
+            let w = cols.saturating_sub(j0).min(16);
+            if w > 0 && r1 < rows {
+                let (s0, s1) = (&src[r0 * ld + j0..][..w], &src[r1 * ld + j0..][..w]);
+                for ((o, &a), &b) in d.iter_mut().zip(s0).zip(s1) {
+                    *o = pair(a, b);
+                }
+                d[w..].fill(0);
+            } else if w > 0 && r0 < rows {
+                for (o, &a) in d.iter_mut().zip(&src[r0 * ld + j0..][..w]) {
+                    *o = to_bf16(a) as u32;
+                }
+                d[w..].fill(0);
+            } else {
+                d.fill(0);
             }
-        } else if r0 < rows {
-            for (o, &a) in d.iter_mut().zip(&src[r0 * ld..r0 * ld + cols]) {
-                *o = to_bf16(a) as u32;
-            }
-        } else {
-            d[..cols].fill(0);
         }
-        d[cols..].fill(0);
+    }
+}
+}
+
+/// `dst[c * 16 + r] = t[r * 16 + c]`.
+#[inline(always)]
+fn transpose16(t: &[u32; 256], dst: &mut [u32]) {
+    let dst: &mut [u32; 256] = (&mut dst[..256]).try_into().expect("256 words");
+    for r in 0..16 {
+        for c in 0..16 {
+            dst[c * 16 + r] = t[r * 16 + c];
+        }
+    }
+}
+
+simd_fn! {
+/// A panel `(cp × rp)` of `srcᵀ` for `src (rows × cols, row stride ld)`, zero-padded: the `A`
+/// operand of `srcᵀ @ B` (`m = cp`, `k = rp`).
+pub fn pack_a_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16], rp: usize, cp: usize) {
+    assert!(rows <= rp && cols <= cp && rp.is_multiple_of(32) && cp.is_multiple_of(16));
+    assert!(dst.len() >= rp * cp && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
+    let dst = as_words_mut(dst);
+    let kt = rp / 32;
+    let mut t = [0u32; 256];
+    // Word `(i, p)` of the panel is `(src[2p][i], src[2p+1][i])`: blocks of 16 `p` × 16 `i` built
+    // row by row of `src`, then transposed into their tile.
+    for it in 0..cp / 16 {
+        let i0 = it * 16;
+        let w = cols.saturating_sub(i0).min(16);
+        for pt in 0..kt {
+            for q in 0..16 {
+                let (r0, r1) = (2 * (pt * 16 + q), 2 * (pt * 16 + q) + 1);
+                let d = &mut t[q * 16..q * 16 + 16];
+                if w > 0 && r1 < rows {
+                    let (s0, s1) = (&src[r0 * ld + i0..][..w], &src[r1 * ld + i0..][..w]);
+                    for ((o, &a), &b) in d.iter_mut().zip(s0).zip(s1) {
+                        *o = pair(a, b);
+                    }
+                    d[w..].fill(0);
+                } else if w > 0 && r0 < rows {
+                    for (o, &a) in d.iter_mut().zip(&src[r0 * ld + i0..][..w]) {
+                        *o = to_bf16(a) as u32;
+                    }
+                    d[w..].fill(0);
+                } else {
+                    d.fill(0);
+                }
+            }
+            transpose16(&t, &mut dst[(it * kt + pt) * TB..]);
+        }
+    }
+}
+}
+
+simd_fn! {
+/// B panel `(cp × rp)` of `srcᵀ` for `src (rows × cols, row stride ld)`, zero-padded: the `B`
+/// operand of `A @ srcᵀ` (`k = cp`, `n = rp`).
+pub fn pack_b_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32], rp: usize, cp: usize) {
+    assert!(rows <= rp && cols <= cp && rp.is_multiple_of(16) && cp.is_multiple_of(32));
+    assert!(dst.len() >= rp * cp / 2 && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
+    let kt = cp / 32;
+    let mut t = [0u32; 256];
+    // Word `(p, j)` of the panel is `(src[j][2p], src[j][2p+1])`: blocks of 16 `j` × 16 `p`
+    // built from 32 consecutive values of a row of `src`, then transposed into their tile.
+    for jt in 0..rp / 16 {
+        for pt in 0..kt {
+            let c0 = pt * 32;
+            let w = cols.saturating_sub(c0).min(32);
+            for jj in 0..16 {
+                let j = jt * 16 + jj;
+                let d = &mut t[jj * 16..jj * 16 + 16];
+                if w > 0 && j < rows {
+                    let s = &src[j * ld + c0..][..w];
+                    let full = w / 2;
+                    for (o, v) in d[..full].iter_mut().zip(s.chunks_exact(2)) {
+                        *o = pair(v[0], v[1]);
+                    }
+                    let mut e = full;
+                    if w % 2 == 1 {
+                        d[full] = to_bf16(s[w - 1]) as u32;
+                        e += 1;
+                    }
+                    d[e..].fill(0);
+                } else {
+                    d.fill(0);
+                }
+            }
+            transpose16(&t, &mut dst[(jt * kt + pt) * TB..]);
+        }
     }
 }
 }
@@ -90,65 +225,13 @@ pub fn as_u16_mut(w: &mut [u32]) -> &mut [u16] {
     unsafe { w.align_to_mut::<u16>().1 }
 }
 
-simd_fn! {
-/// `dst (cols × rows) = srcᵀ` of `src (rows × cols)`, in 16 × 16 blocks.
-fn transpose_u32(src: &[u32], rows: usize, cols: usize, dst: &mut [u32]) {
-    assert!(src.len() >= rows * cols && dst.len() >= rows * cols);
-    for r0 in (0..rows).step_by(16) {
-        let rb = (rows - r0).min(16);
-        for c0 in (0..cols).step_by(16) {
-            for c in c0..(c0 + 16).min(cols) {
-                let d = &mut dst[c * rows + r0..c * rows + r0 + rb];
-                for (k, o) in d.iter_mut().enumerate() {
-                    *o = src[(r0 + k) * cols + c];
-                }
-            }
-        }
-    }
-}
-}
-
-/// `dst (cp × rp bf16, as rp/2 words a row)` = `srcᵀ` of `src (rows × cols, row stride ld)`,
-/// zero-padded: the `A` operand of `srcᵀ @ B` (through [`pack_pairs`] and a word transpose;
-/// `tmp` is scratch).
-#[allow(clippy::too_many_arguments)]
-pub fn pack_rows_t(
-    src: &[f32],
-    rows: usize,
-    cols: usize,
-    ld: usize,
-    dst: &mut [u32],
-    rp: usize,
-    cp: usize,
-    tmp: &mut Vec<u32>,
-) {
-    if tmp.len() < rp / 2 * cp {
-        tmp.resize(rp / 2 * cp, 0);
-    }
-    pack_pairs(src, rows, cols, ld, tmp, rp, cp);
-    transpose_u32(tmp, rp / 2, cp, dst);
-}
-
-/// `dst (cp/2 × rp)` words: `dst[p][i] = (src[i][2p], src[i][2p+1])` of `src (rows × cols, row
-/// stride ld)` in bf16, zero-padded: the `B` operand of `A @ srcᵀ` (through [`pack_rows`] and a
-/// word transpose; `tmp` is scratch).
-#[allow(clippy::too_many_arguments)]
-pub fn pack_pairs_t(
-    src: &[f32],
-    rows: usize,
-    cols: usize,
-    ld: usize,
-    dst: &mut [u32],
-    rp: usize,
-    cp: usize,
-    tmp: &mut Vec<u32>,
-) {
-    assert!(cp.is_multiple_of(2));
-    if tmp.len() < rp * cp / 2 {
-        tmp.resize(rp * cp / 2, 0);
-    }
-    pack_rows(src, rows, cols, ld, as_u16_mut(tmp), rp, cp);
-    transpose_u32(tmp, rp, cp / 2, dst);
+/// Pairs of an A panel's bf16 as words (pairs of consecutive depths of one row).
+fn as_words_mut(h: &mut [u16]) -> &mut [u32] {
+    // SAFETY: every bit pattern is a valid u32. Panels are built from `Vec<u32>` storage (see
+    // `network::Bf16Work`), so the slice is 4-aligned; the assert below checks it.
+    let (pre, mid, _) = unsafe { h.align_to_mut::<u32>() };
+    assert!(pre.is_empty(), "A panel not 4-byte aligned");
+    mid
 }
 
 /// Which implementation [`gemm`] runs on this CPU.
@@ -199,174 +282,262 @@ impl Bf16Path {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn check(a: &[u16], lda: usize, b: &[u32], ldb: usize, c: &[f32], ldc: usize, m: usize, n: usize, k: usize) {
+/// What happens to each stored element of the product: `c = relu?(c + bias[j])`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Epilogue<'a> {
+    pub bias: Option<&'a [f32]>,
+    pub relu: bool,
+}
+
+/// The padded product `m × n × k` (multiples of [`PAD`]) stored into the `rows × cols` corner of
+/// `c` (row stride `ldc`).
+#[derive(Debug, Clone, Copy)]
+pub struct Shape {
+    pub m: usize,
+    pub n: usize,
+    pub k: usize,
+    pub rows: usize,
+    pub cols: usize,
+    pub ldc: usize,
+}
+
+fn check(a: &[u16], b: &[u32], c: &[f32], s: &Shape, e: &Epilogue) {
+    let Shape {
+        m,
+        n,
+        k,
+        rows,
+        cols,
+        ldc,
+    } = *s;
     assert!(
         m.is_multiple_of(PAD) && n.is_multiple_of(PAD) && k.is_multiple_of(PAD),
         "unpadded {m}×{n}×{k}"
     );
-    assert!(lda >= k && ldb >= n && ldc >= n);
-    assert!(m == 0 || a.len() >= (m - 1) * lda + k);
-    assert!(k == 0 || b.len() >= (k / 2 - 1) * ldb + n);
-    assert!(m == 0 || c.len() >= (m - 1) * ldc + n);
+    assert!(rows <= m && cols <= n && cols <= ldc);
+    assert!(a.len() >= m * k && b.len() >= k / 2 * n);
+    assert!(rows == 0 || c.len() >= (rows - 1) * ldc + cols);
+    assert!(e.bias.is_none_or(|b| b.len() >= cols));
 }
 
-/// `c (m × n, row stride ldc) = a (m × k bf16, row stride lda) @ b (k/2 × n pair words, row
-/// stride ldb)` on `path`, accumulated in f32; `m`, `n`, `k` multiples of [`PAD`].
+/// `c[..rows, ..cols] = epilogue(a @ b)` on `path`, accumulated in f32, for `a` an A panel
+/// `(m × k)` and `b` a B panel `(k × n)` (see the module doc); the rest of `c` is left alone.
 ///
 /// # Panics
 /// On unpadded dimensions or slices too short for them, or `Amx` on a CPU without it.
-#[allow(clippy::too_many_arguments)]
-pub fn gemm(
-    path: Bf16Path,
-    a: &[u16],
-    lda: usize,
-    b: &[u32],
-    ldb: usize,
-    c: &mut [f32],
-    ldc: usize,
-    m: usize,
-    n: usize,
-    k: usize,
-) {
-    check(a, lda, b, ldb, c, ldc, m, n, k);
-    if m == 0 || n == 0 {
+pub fn gemm(path: Bf16Path, a: &[u16], b: &[u32], c: &mut [f32], s: Shape, e: Epilogue) {
+    check(a, b, c, &s, &e);
+    if s.rows == 0 || s.cols == 0 {
         return;
     }
     match path {
         Bf16Path::Amx => {
             assert!(super::amx::available(), "AMX requested on a CPU without it");
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: AMX is available; `check` verified every tile access lies inside the slices
-            // (rows < m, columns < n, depth < k, with the given strides).
+            // SAFETY: AMX is available (so is AVX-512F, which every AMX CPU has); `check` verified
+            // that every tile read lies inside the panels and every store inside `c`.
             unsafe {
-                gemm_amx(a.as_ptr(), lda, b.as_ptr(), ldb, c.as_mut_ptr(), ldc, m, n, k)
+                gemm_amx(a.as_ptr(), b.as_ptr(), c.as_mut_ptr(), &s, e)
             }
         }
-        Bf16Path::Portable => gemm_portable(a, lda, b, ldb, c, ldc, m, n, k),
+        Bf16Path::Portable => gemm_portable(a, b, c, &s, e),
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn gemm_portable(
-    a: &[u16],
-    lda: usize,
-    b: &[u32],
-    ldb: usize,
-    c: &mut [f32],
-    ldc: usize,
-    m: usize,
-    n: usize,
-    k: usize,
-) {
-    for i in 0..m {
-        let ci = &mut c[i * ldc..i * ldc + n];
-        ci.fill(0.0);
-        let ai = &a[i * lda..i * lda + k];
-        for p in 0..k / 2 {
-            let (x0, x1) = (from_bf16(ai[2 * p]), from_bf16(ai[2 * p + 1]));
-            for (o, &w) in ci.iter_mut().zip(&b[p * ldb..p * ldb + n]) {
-                *o += x0 * from_bf16(w as u16) + x1 * from_bf16((w >> 16) as u16);
+simd_fn! {
+fn gemm_portable(a: &[u16], b: &[u32], c: &mut [f32], s: &Shape, e: Epilogue) {
+    let kt = s.k / 32;
+    for i in 0..s.rows {
+        let ai = &a[(i / 16) * kt * TA + (i % 16) * 32..];
+        for jt in 0..s.cols.div_ceil(16) {
+            let mut acc = [0.0f32; 16];
+            let bj = &b[jt * kt * TB..];
+            for t in 0..kt {
+                let (ar, bt) = (&ai[t * TA..t * TA + 32], &bj[t * TB..t * TB + TB]);
+                for q in 0..16 {
+                    let (x0, x1) = (from_bf16(ar[2 * q]), from_bf16(ar[2 * q + 1]));
+                    for (o, &w) in acc.iter_mut().zip(&bt[q * 16..q * 16 + 16]) {
+                        *o += x0 * from_bf16(w as u16) + x1 * from_bf16((w >> 16) as u16);
+                    }
+                }
             }
+            let j0 = jt * 16;
+            let w = (s.cols - j0).min(16);
+            let row = &mut c[i * s.ldc + j0..][..w];
+            row.copy_from_slice(&acc[..w]);
+            epilogue(row, e, j0);
         }
     }
+}
+}
+
+/// `row = relu?(row + bias[j0..])`: the same operations as `simd::bias_act`.
+#[inline(always)]
+fn epilogue(row: &mut [f32], e: Epilogue, j0: usize) {
+    match (e.bias, e.relu) {
+        (Some(b), true) => {
+            for (x, &bb) in row.iter_mut().zip(&b[j0..]) {
+                *x = (*x + bb).max(0.0);
+            }
+        }
+        (Some(b), false) => {
+            for (x, &bb) in row.iter_mut().zip(&b[j0..]) {
+                *x += bb;
+            }
+        }
+        (None, true) => {
+            for x in row.iter_mut() {
+                *x = x.max(0.0);
+            }
+        }
+        (None, false) => {}
+    }
+}
+
+/// Stores tile `$t` to `$p` (row stride `$s` bytes).
+#[cfg(target_arch = "x86_64")]
+macro_rules! tile_store {
+    ($t:literal, $p:expr, $s:expr) => {
+        std::arch::asm!(
+            concat!("tilestored [{p} + {s}*1], tmm", $t),
+            p = in(reg) $p,
+            s = in(reg) $s,
+            options(nostack),
+        )
+    };
 }
 
 /// The AMX kernel: 32 × 32 blocks of `c` (tiles 0-3), two 16-row tiles of `a` (4, 5) and two
-/// 16-column tiles of `b` (6, 7) per 32-deep step.
+/// 16-column tiles of `b` (6, 7) per 32-deep step. Column blocks outermost, so a block of `b`
+/// (`k` × 128 bytes) is read from L1 by every row block after the first. Tiles wholly inside
+/// `c` are stored in place, the others through a scratch tile; tiles wholly outside are dropped.
 ///
 /// # Safety
-/// AMX available; dimensions and slices as checked by `check`.
+/// AMX and AVX-512F available; panels and `c` as checked by `check`.
 #[cfg(target_arch = "x86_64")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn gemm_amx(
-    a: *const u16,
-    lda: usize,
-    b: *const u32,
-    ldb: usize,
-    c: *mut f32,
-    ldc: usize,
-    m: usize,
-    n: usize,
-    k: usize,
-) {
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+unsafe fn gemm_amx(a: *const u16, b: *const u32, c: *mut f32, s: &Shape, e: Epilogue) {
     use std::arch::asm;
+    use std::arch::x86_64::*;
+    #[repr(C, align(64))]
+    struct Scratch([f32; 256]);
+    let mut scratch = Scratch([0.0; 256]);
     let cfg = super::amx::TileConfig::full();
-    let (sa, sb, sc) = (lda * 2, ldb * 4, ldc * 4);
+    let kt = s.k / 32;
+    let sc = s.ldc * 4;
     // SAFETY: see the function's contract; every pointer below stays inside its slice.
     unsafe {
         cfg.load();
-        for i in (0..m).step_by(32) {
-            for j in (0..n).step_by(32) {
-                let c0 = c.add(i * ldc + j);
+        for j in (0..s.n).step_by(32) {
+            if j >= s.cols {
+                break;
+            }
+            let b0 = b.add((j / 16) * kt * TB);
+            let b1 = b0.add(kt * TB);
+            for i in (0..s.m).step_by(32) {
+                if i >= s.rows {
+                    break;
+                }
+                let a0 = a.add((i / 16) * kt * TA);
+                let a1 = a0.add(kt * TA);
                 asm!(
                     "tilezero tmm0",
                     "tilezero tmm1",
                     "tilezero tmm2",
                     "tilezero tmm3",
                     "2:",
-                    "tileloadd tmm4, [{a0} + {sa}*1]",
-                    "tileloadd tmm6, [{b0} + {sb}*1]",
+                    "tileloadd tmm4, [{a0} + {s64}*1]",
+                    "tileloadd tmm6, [{b0} + {s64}*1]",
                     "tdpbf16ps tmm0, tmm4, tmm6",
-                    "tileloadd tmm7, [{b1} + {sb}*1]",
+                    "tileloadd tmm7, [{b1} + {s64}*1]",
                     "tdpbf16ps tmm1, tmm4, tmm7",
-                    "tileloadd tmm5, [{a1} + {sa}*1]",
+                    "tileloadd tmm5, [{a1} + {s64}*1]",
                     "tdpbf16ps tmm2, tmm5, tmm6",
                     "tdpbf16ps tmm3, tmm5, tmm7",
-                    "add {a0}, 64",
-                    "add {a1}, 64",
-                    "add {b0}, {bstep}",
-                    "add {b1}, {bstep}",
+                    "add {a0}, 1024",
+                    "add {a1}, 1024",
+                    "add {b0}, 1024",
+                    "add {b1}, 1024",
                     "dec {kc}",
                     "jnz 2b",
-                    "tilestored [{c0} + {sc}*1], tmm0",
-                    "tilestored [{c1} + {sc}*1], tmm1",
-                    "tilestored [{c2} + {sc}*1], tmm2",
-                    "tilestored [{c3} + {sc}*1], tmm3",
-                    a0 = inout(reg) a.add(i * lda) => _,
-                    a1 = inout(reg) a.add((i + 16) * lda) => _,
-                    b0 = inout(reg) b.add(j) => _,
-                    b1 = inout(reg) b.add(j + 16) => _,
-                    kc = inout(reg) k / 32 => _,
-                    sa = in(reg) sa,
-                    sb = in(reg) sb,
-                    sc = in(reg) sc,
-                    bstep = in(reg) 16 * sb,
-                    c0 = in(reg) c0,
-                    c1 = in(reg) c0.add(16),
-                    c2 = in(reg) c0.add(16 * ldc),
-                    c3 = in(reg) c0.add(16 * ldc + 16),
-                    options(nostack),
+                    a0 = inout(reg) a0 => _,
+                    a1 = inout(reg) a1 => _,
+                    b0 = inout(reg) b0 => _,
+                    b1 = inout(reg) b1 => _,
+                    kc = inout(reg) kt => _,
+                    s64 = in(reg) 64usize,
+                    options(nostack, readonly),
                 );
+                // The accumulators stay in tmm0-3 between the asm blocks: nothing else here
+                // touches tile registers.
+                for (t, (di, dj)) in [(0usize, 0usize), (0, 16), (16, 0), (16, 16)]
+                    .into_iter()
+                    .enumerate()
+                {
+                    let (r0, c0) = (i + di, j + dj);
+                    if r0 >= s.rows || c0 >= s.cols {
+                        continue;
+                    }
+                    let (h, w) = ((s.rows - r0).min(16), (s.cols - c0).min(16));
+                    let direct = h == 16 && w == 16;
+                    let (p, stride) = if direct {
+                        (c.add(r0 * s.ldc + c0), sc)
+                    } else {
+                        (scratch.0.as_mut_ptr(), 64)
+                    };
+                    match t {
+                        0 => tile_store!("0", p, stride),
+                        1 => tile_store!("1", p, stride),
+                        2 => tile_store!("2", p, stride),
+                        _ => tile_store!("3", p, stride),
+                    }
+                    if direct && e.bias.is_none() && !e.relu {
+                        continue;
+                    }
+                    // The epilogue in 16-wide vectors (as `simd::bias_act`, up to the sign of
+                    // a zero), masked to the tile's `w` columns.
+                    let mask: __mmask16 = if w == 16 { 0xffff } else { (1u16 << w) - 1 };
+                    let bias = match e.bias {
+                        Some(b) => _mm512_maskz_loadu_ps(mask, b.as_ptr().add(c0)),
+                        None => _mm512_setzero_ps(),
+                    };
+                    let zero = _mm512_setzero_ps();
+                    for r in 0..h {
+                        let dst = c.add((r0 + r) * s.ldc + c0);
+                        let src = if direct {
+                            dst as *const f32
+                        } else {
+                            scratch.0.as_ptr().add(r * 16)
+                        };
+                        let mut v = _mm512_maskz_loadu_ps(mask, src);
+                        if e.bias.is_some() {
+                            v = _mm512_add_ps(v, bias);
+                        }
+                        if e.relu {
+                            v = _mm512_max_ps(v, zero);
+                        }
+                        _mm512_mask_storeu_ps(dst, mask, v);
+                    }
+                }
             }
         }
         super::amx::release();
     }
 }
 
-/// Reference: `c = a @ b` of the same bf16 inputs summed in f64, then rounded to f32.
-#[allow(clippy::too_many_arguments)]
-pub fn gemm_reference(
-    a: &[u16],
-    lda: usize,
-    b: &[u32],
-    ldb: usize,
-    c: &mut [f32],
-    ldc: usize,
-    m: usize,
-    n: usize,
-    k: usize,
-) {
-    check(a, lda, b, ldb, c, ldc, m, n, k);
+/// Reference: `c (m × n, dense) = a @ b` of the same bf16 panels summed in f64, then rounded to
+/// f32.
+pub fn gemm_reference(a: &[u16], b: &[u32], c: &mut [f32], m: usize, n: usize, k: usize) {
+    assert!(a.len() >= m * k && b.len() >= k / 2 * n && c.len() >= m * n);
     for i in 0..m {
         for j in 0..n {
             let mut s = 0.0f64;
             for p in 0..k / 2 {
-                let w = b[p * ldb + j];
-                s += from_bf16(a[i * lda + 2 * p]) as f64 * from_bf16(w as u16) as f64
-                    + from_bf16(a[i * lda + 2 * p + 1]) as f64 * from_bf16((w >> 16) as u16) as f64;
+                let w = b[b_index(k, p, j)];
+                s += from_bf16(a[a_index(k, i, 2 * p)]) as f64 * from_bf16(w as u16) as f64
+                    + from_bf16(a[a_index(k, i, 2 * p + 1)]) as f64 * from_bf16((w >> 16) as u16) as f64;
             }
-            c[i * ldc + j] = s as f32;
+            c[i * n + j] = s as f32;
         }
     }
 }
@@ -394,23 +565,60 @@ mod tests {
         assert!(from_bf16(to_bf16(f32::NAN)).is_nan());
     }
 
-    /// Each path this CPU has against the f64 reference, on padded operands built by every packer.
+    fn random(rng: &mut crate::rng::Rng, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+    }
+
+    /// Every packer puts each element where the panel index says, and zeros elsewhere.
+    #[test]
+    fn packers_follow_the_panel_layout() {
+        let mut rng = crate::rng::rng(3);
+        let (rows, cols, ld) = (45, 37, 40);
+        let src = random(&mut rng, rows * ld);
+        let (rp, cp) = (pad(rows), pad(cols));
+        let v = |r: usize, c: usize| {
+            if r < rows && c < cols {
+                to_bf16(src[r * ld + c])
+            } else {
+                0
+            }
+        };
+        let words = |n: usize| vec![u32::MAX; n];
+        let mut a = words(rp * cp / 2);
+        pack_a(&src, rows, cols, ld, as_u16_mut(&mut a), rp, cp);
+        let mut at = words(rp * cp / 2);
+        pack_a_t(&src, rows, cols, ld, as_u16_mut(&mut at), rp, cp);
+        let mut b = words(rp * cp / 2);
+        pack_b(&src, rows, cols, ld, &mut b, rp, cp);
+        let mut bt = words(rp * cp / 2);
+        pack_b_t(&src, rows, cols, ld, &mut bt, rp, cp);
+        let (a, at) = (as_u16(&a), as_u16(&at));
+        for r in 0..rp {
+            for c in 0..cp {
+                assert_eq!(a[a_index(cp, r, c)], v(r, c), "pack_a {r} {c}");
+                assert_eq!(at[a_index(rp, c, r)], v(r, c), "pack_a_t {r} {c}");
+                let (wb, wbt) = (b[b_index(rp, r / 2, c)], bt[b_index(cp, c / 2, r)]);
+                assert_eq!((wb >> (16 * (r % 2))) as u16, v(r, c), "pack_b {r} {c}");
+                assert_eq!((wbt >> (16 * (c % 2))) as u16, v(r, c), "pack_b_t {r} {c}");
+            }
+        }
+    }
+
+    /// Each path this CPU has against the f64 reference, on operands built by every packer,
+    /// stored into an unpadded corner of a wider `c`, with each epilogue.
     #[test]
     fn every_path_matches_the_reference() {
         let mut rng = crate::rng::rng(5);
         let (rows, inner, cols) = (45, 70, 37);
-        let x: Vec<f32> = (0..rows * inner)
-            .map(|_| rng.random_range(-1.0f32..1.0))
-            .collect();
-        let w: Vec<f32> = (0..inner * cols)
-            .map(|_| rng.random_range(-1.0f32..1.0))
-            .collect();
+        let x = random(&mut rng, rows * inner);
+        let w = random(&mut rng, inner * cols);
+        let bias = random(&mut rng, cols);
         let (mp, kp, np) = (pad(rows), pad(inner), pad(cols));
-        // x @ w, with x packed by rows and w by pairs.
-        let mut a = vec![0u16; mp * kp];
-        pack_rows(&x, rows, inner, inner, &mut a, mp, kp);
+        // x @ w, with x packed as A and w as B.
+        let mut a = vec![0u32; mp * kp / 2];
+        pack_a(&x, rows, inner, inner, as_u16_mut(&mut a), mp, kp);
         let mut b = vec![0u32; kp / 2 * np];
-        pack_pairs(&w, inner, cols, cols, &mut b, kp, np);
+        pack_b(&w, inner, cols, cols, &mut b, kp, np);
         // The same product as (xᵀ)ᵀ @ (wᵀ)ᵀ through the transposing packers.
         let xt: Vec<f32> = (0..inner * rows)
             .map(|i| x[(i % rows) * inner + i / rows])
@@ -418,35 +626,119 @@ mod tests {
         let wt: Vec<f32> = (0..cols * inner)
             .map(|i| w[(i % inner) * cols + i / inner])
             .collect();
-        let mut tmp = vec![];
         let mut a_t = vec![0u32; mp * kp / 2];
-        pack_rows_t(&xt, inner, rows, rows, &mut a_t, kp, mp, &mut tmp);
+        pack_a_t(&xt, inner, rows, rows, as_u16_mut(&mut a_t), kp, mp);
         let mut b_t = vec![0u32; kp / 2 * np];
-        pack_pairs_t(&wt, cols, inner, inner, &mut b_t, np, kp, &mut tmp);
-        assert_eq!(a, as_u16(&a_t));
+        pack_b_t(&wt, cols, inner, inner, &mut b_t, np, kp);
+        assert_eq!(a, a_t);
         assert_eq!(b, b_t);
+        let a = as_u16(&a);
         let mut want = vec![0.0f32; mp * np];
-        gemm_reference(&a, kp, &b, np, &mut want, np, mp, np, kp);
+        gemm_reference(a, &b, &mut want, mp, np, kp);
         // Exact products in f64 of the unrounded inputs differ from `want` by the bf16 rounding.
-        let exact = (0..cols).map(|j| {
-            (0..inner)
-                .map(|p| x[p] as f64 * w[p * cols + j] as f64)
-                .sum::<f64>()
-        });
-        for (j, e) in exact.enumerate() {
+        for j in 0..cols {
+            let e: f64 = (0..inner).map(|p| x[p] as f64 * w[p * cols + j] as f64).sum();
             assert!((e - want[j] as f64).abs() < 0.05, "{j}: {e} vs {}", want[j]);
         }
+        let ldc = cols + 3;
+        let shape = Shape {
+            m: mp,
+            n: np,
+            k: kp,
+            rows,
+            cols,
+            ldc,
+        };
         for path in paths() {
-            let mut got = vec![f32::NAN; mp * np];
-            gemm(path, &a, kp, &b, np, &mut got, np, mp, np, kp);
-            for (i, (g, r)) in got.iter().zip(&want).enumerate() {
-                assert!(
-                    (g - r).abs() <= 1e-5 * (1.0 + r.abs()),
-                    "{path:?} [{i}]: {g} vs {r}"
+            for (bias, relu) in [(None, false), (Some(&bias[..]), true), (Some(&bias[..]), false)] {
+                let mut got = vec![f32::NAN; rows * ldc];
+                gemm(path, a, &b, &mut got, shape, Epilogue { bias, relu });
+                for i in 0..rows {
+                    for j in 0..ldc {
+                        let g = got[i * ldc + j];
+                        if j >= cols {
+                            assert!(g.is_nan(), "{path:?} wrote outside c at {i} {j}");
+                            continue;
+                        }
+                        let mut r = want[i * np + j] + bias.map_or(0.0, |b| b[j]);
+                        if relu {
+                            r = r.max(0.0);
+                        }
+                        assert!(
+                            (g - r).abs() <= 1e-5 * (1.0 + r.abs()),
+                            "{path:?} [{i} {j}]: {g} vs {r}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod speed {
+    use super::*;
+
+    fn thread_cpu_s() -> f64 {
+        #[repr(C)]
+        struct Ts {
+            s: i64,
+            ns: i64,
+        }
+        unsafe extern "C" {
+            fn clock_gettime(c: i32, t: *mut Ts) -> i32;
+        }
+        let mut t = Ts { s: 0, ns: 0 };
+        // SAFETY: valid out pointer; 3 = CLOCK_THREAD_CPUTIME_ID.
+        unsafe { clock_gettime(3, &mut t) };
+        t.s as f64 + t.ns as f64 * 1e-9
+    }
+
+    /// `cargo test --release --lib kernels::bf16::speed -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn gemm_gflops() {
+        for (rows, cols, inner, bias) in [
+            (512, 500, 500, true),
+            (512, 500, 500, false),
+            (500, 500, 512, false),
+            (512, 500, 42, true),
+            (512, 500, 44, false),
+            (200, 500, 500, true),
+            (200, 500, 42, true),
+            (200, 22, 500, false),
+        ] {
+            let (mp, kp, np) = (pad(rows), pad(inner), pad(cols));
+            let a = vec![0x3f80u16; mp * kp];
+            let b = vec![0x3f803f80u32; kp / 2 * np];
+            let bv = vec![0.5f32; cols];
+            let mut c = vec![0.0f32; rows * cols];
+            let s = Shape {
+                m: mp,
+                n: np,
+                k: kp,
+                rows,
+                cols,
+                ldc: cols,
+            };
+            let e = Epilogue {
+                bias: bias.then_some(&bv[..]),
+                relu: bias,
+            };
+            for path in paths() {
+                let reps = if path == Bf16Path::Amx { 400 } else { 4 };
+                let t = thread_cpu_s();
+                for _ in 0..reps {
+                    gemm(path, &a, &b, &mut c, s, e);
+                }
+                let dt = (thread_cpu_s() - t) / reps as f64;
+                let fl = 2.0 * (rows * cols * inner) as f64;
+                println!(
+                    "{path:?} {rows}x{cols}x{inner} bias={bias}: {:.1} us, {:.0} GFLOP/s (unpadded)",
+                    dt * 1e6,
+                    fl / dt / 1e9
                 );
             }
-            // Padding rows and columns come out zero.
-            assert!(got[rows * np..].iter().all(|&v| v == 0.0));
         }
     }
 }
