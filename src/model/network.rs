@@ -334,6 +334,9 @@ pub struct Bf16Work {
     a: Vec<u32>,
     /// B panel.
     b: Vec<u32>,
+    /// Each hidden layer's output as the A panel of the next layer, written by the forward
+    /// product's store (its padding columns stay zero from allocation).
+    acts: Vec<Vec<u32>>,
     /// If set, the weights are taken to stay fixed for this work's lifetime (propagation): each
     /// layer's packed weights are kept in `wv` after their first use.
     pub fixed_weights: bool,
@@ -346,6 +349,7 @@ impl Default for Bf16Work {
             path: Bf16Path::detect(),
             a: vec![],
             b: vec![],
+            acts: vec![],
             fixed_weights: false,
             wv: vec![],
         }
@@ -371,7 +375,9 @@ fn grow<T: Default + Clone>(v: &mut Vec<T>, n: usize) {
 
 /// bf16 `dst (n × cols) = epilogue(a (n × fan_in) @ W[:, ..cols])` for layer `l`, the
 /// member's layer `idx` (the key of the fixed-weights cache; `cols` must be the same on every
-/// call with that key).
+/// call with that key). The A operand is `a` packed now, or hidden layer `from`'s panel (written
+/// by the preceding product on the same rows); `to` names the hidden layer whose panel this
+/// product writes.
 #[allow(clippy::too_many_arguments)]
 fn matmul_bf16(
     bf: &mut Bf16Work,
@@ -383,18 +389,43 @@ fn matmul_bf16(
     cols: usize,
     dst: &mut [f32],
     epi: bf16::Epilogue,
+    from: Option<usize>,
+    to: Option<usize>,
 ) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(cols));
     let Bf16Work {
         path,
         a: pa,
         b: pb,
+        acts,
         fixed_weights,
         wv,
     } = bf;
-    grow(pa, mp * kp / 2);
-    let pa = bf16::as_u16_mut(pa);
-    bf16::pack_a(a, n, l.fan_in, l.fan_in, pa, mp, kp);
+    let need = from.into_iter().chain(to).max().map_or(0, |i| i + 1);
+    if acts.len() < need {
+        acts.resize(need, vec![]);
+    }
+    let at = to.unwrap_or(acts.len());
+    let (lo, hi) = acts.split_at_mut(at);
+    let a_panel: &[u16] = match from {
+        Some(f) => {
+            debug_assert!(to.is_none_or(|t| f < t));
+            &bf16::as_u16(&lo[f])[..mp * kp]
+        }
+        None => {
+            grow(pa, mp * kp / 2);
+            let pa = bf16::as_u16_mut(pa);
+            bf16::pack_a(a, n, l.fan_in, l.fan_in, pa, mp, kp);
+            pa
+        }
+    };
+    let out_panel = match to {
+        Some(_) => {
+            grow(&mut hi[0], mp * np / 2);
+            Some(bf16::as_u16_mut(&mut hi[0]))
+        }
+        None => None,
+    };
     let w = &p[l.w..l.b];
     let b: &[u32] = if *fixed_weights {
         if wv.len() <= idx {
@@ -418,11 +449,12 @@ fn matmul_bf16(
         cols,
         ldc: cols,
     };
-    bf16::gemm(*path, pa, b, dst, shape, epi);
+    bf16::gemm_into(*path, a_panel, b, dst, shape, epi, out_panel);
 }
 
-/// The bf16 version of [`linear`] (bias and ReLU applied as each tile is stored); layer `idx` of
-/// the member (for the fixed-weights cache).
+/// The bf16 version of [`linear`] (bias and ReLU applied as each tile is stored) for layer `idx`
+/// of the member; hidden layers write their panel for the next layer, every layer but the
+/// first reads the previous one's.
 #[allow(clippy::too_many_arguments)]
 fn linear_bf16(
     bf: &mut Bf16Work,
@@ -438,7 +470,10 @@ fn linear_bf16(
         bias: Some(&p[l.b..l.end()]),
         relu,
     };
-    matmul_bf16(bf, p, l, idx, a, n, l.fan_out, dst, epi);
+    let from = idx.checked_sub(1);
+    // Only hidden layers have ReLU; the output layer has no next layer to feed.
+    let to = relu.then_some(idx);
+    matmul_bf16(bf, p, l, idx, a, n, l.fan_out, dst, epi, from, to);
 }
 
 /// After [`forward_hidden`] in bf16: the first `cols` outputs of the last layer without bias,
@@ -456,7 +491,20 @@ pub(crate) fn head_cols_bf16(
     let a = if last == 0 { x } else { &w.acts[last - 1] };
     // Its own cache key: the packed weights hold only `cols` columns.
     let epi = bf16::Epilogue::default();
-    matmul_bf16(&mut w.bf, p, &layout[last], layout.len(), a, n, cols, dst, epi);
+    let from = last.checked_sub(1);
+    matmul_bf16(
+        &mut w.bf,
+        p,
+        &layout[last],
+        layout.len(),
+        a,
+        n,
+        cols,
+        dst,
+        epi,
+        from,
+        None,
+    );
 }
 
 /// bf16 `gw (fan_in × fan_out) = aᵀ g` for `a (n × fan_in)`, `g (n × fan_out)`.

@@ -326,26 +326,49 @@ fn check(a: &[u16], b: &[u32], c: &[f32], s: &Shape, e: &Epilogue) {
 /// # Panics
 /// On unpadded dimensions or slices too short for them, or `Amx` on a CPU without it.
 pub fn gemm(path: Bf16Path, a: &[u16], b: &[u32], c: &mut [f32], s: Shape, e: Epilogue) {
+    gemm_into(path, a, b, c, s, e, None);
+}
+
+/// [`gemm`] that also writes the stored values, in bf16, into the `rows × cols` corner of
+/// `panel`, an A panel `(_ × n)`: the next layer's operand without a packing pass. Its padding
+/// columns are not written (they must already be zero); its padding rows are not written either
+/// (they only reach padding rows of the next product).
+///
+/// # Panics
+/// As [`gemm`], or if `panel` is shorter than `pad(rows) × n`.
+pub fn gemm_into(
+    path: Bf16Path,
+    a: &[u16],
+    b: &[u32],
+    c: &mut [f32],
+    s: Shape,
+    e: Epilogue,
+    panel: Option<&mut [u16]>,
+) {
     check(a, b, c, &s, &e);
+    assert!(panel.as_ref().is_none_or(|p| p.len() >= pad(s.rows) * s.n));
     if s.rows == 0 || s.cols == 0 {
         return;
     }
     match path {
         Bf16Path::Amx => {
             assert!(super::amx::available(), "AMX requested on a CPU without it");
+            let panel = panel.map_or(std::ptr::null_mut(), |p| p.as_mut_ptr());
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: AMX is available (so is AVX-512F, which every AMX CPU has); `check` verified
-            // that every tile read lies inside the panels and every store inside `c`.
+            // SAFETY: AMX is available (so is AVX-512F/BW, which every AMX CPU has); `check`
+            // verified that every tile read lies inside the panels and every store inside `c`,
+            // and the assert above that the panel holds every stored row.
             unsafe {
-                gemm_amx(a.as_ptr(), b.as_ptr(), c.as_mut_ptr(), &s, e)
+                gemm_amx(a.as_ptr(), b.as_ptr(), c.as_mut_ptr(), &s, e, panel)
             }
         }
-        Bf16Path::Portable => gemm_portable(a, b, c, &s, e),
+        Bf16Path::Portable => gemm_portable(a, b, c, &s, e, panel),
     }
 }
 
 simd_fn! {
-fn gemm_portable(a: &[u16], b: &[u32], c: &mut [f32], s: &Shape, e: Epilogue) {
+fn gemm_portable(a: &[u16], b: &[u32], c: &mut [f32], s: &Shape, e: Epilogue, panel: Option<&mut [u16]>) {
+    let mut panel = panel;
     let kt = s.k / 32;
     for i in 0..s.rows {
         let ai = &a[(i / 16) * kt * TA + (i % 16) * 32..];
@@ -366,6 +389,11 @@ fn gemm_portable(a: &[u16], b: &[u32], c: &mut [f32], s: &Shape, e: Epilogue) {
             let row = &mut c[i * s.ldc + j0..][..w];
             row.copy_from_slice(&acc[..w]);
             epilogue(row, e, j0);
+            if let Some(p) = panel.as_deref_mut() {
+                for (q, &v) in row.iter().enumerate() {
+                    p[a_index(s.n, i, j0 + q)] = to_bf16(v);
+                }
+            }
         }
     }
 }
@@ -416,7 +444,7 @@ macro_rules! tile_store {
 /// AMX and AVX-512F available; panels and `c` as checked by `check`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
-unsafe fn gemm_amx(a: *const u16, b: *const u32, c: *mut f32, s: &Shape, e: Epilogue) {
+unsafe fn gemm_amx(a: *const u16, b: *const u32, c: *mut f32, s: &Shape, e: Epilogue, panel: *mut u16) {
     use std::arch::asm;
     use std::arch::x86_64::*;
     #[repr(C, align(64))]
@@ -491,7 +519,7 @@ unsafe fn gemm_amx(a: *const u16, b: *const u32, c: *mut f32, s: &Shape, e: Epil
                         2 => tile_store!("2", p, stride),
                         _ => tile_store!("3", p, stride),
                     }
-                    if direct && e.bias.is_none() && !e.relu {
+                    if direct && e.bias.is_none() && !e.relu && panel.is_null() {
                         continue;
                     }
                     // The epilogue in 16-wide vectors (as `simd::bias_act`, up to the sign of
@@ -517,6 +545,19 @@ unsafe fn gemm_amx(a: *const u16, b: *const u32, c: *mut f32, s: &Shape, e: Epil
                             v = _mm512_max_ps(v, zero);
                         }
                         _mm512_mask_storeu_ps(dst, mask, v);
+                        if !panel.is_null() {
+                            // `to_bf16` in 16 lanes.
+                            let bits = _mm512_castps_si512(v);
+                            let hi = _mm512_srli_epi32::<16>(bits);
+                            let odd = _mm512_and_si512(hi, _mm512_set1_epi32(1));
+                            let rnd = _mm512_add_epi32(_mm512_set1_epi32(0x7fff), odd);
+                            let r16 = _mm512_srli_epi32::<16>(_mm512_add_epi32(bits, rnd));
+                            let q16 = _mm512_or_si512(hi, _mm512_set1_epi32(0x40));
+                            let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
+                            let h = _mm512_cvtepi32_epi16(_mm512_mask_blend_epi32(nan, r16, q16));
+                            let at = panel.add(a_index(s.n, r0 + r, c0));
+                            _mm256_mask_storeu_epi16(at as *mut i16, mask, h);
+                        }
                     }
                 }
             }
@@ -652,7 +693,26 @@ mod tests {
         for path in paths() {
             for (bias, relu) in [(None, false), (Some(&bias[..]), true), (Some(&bias[..]), false)] {
                 let mut got = vec![f32::NAN; rows * ldc];
-                gemm(path, a, &b, &mut got, shape, Epilogue { bias, relu });
+                let mut panel = vec![0u16; mp * np];
+                gemm_into(
+                    path,
+                    a,
+                    &b,
+                    &mut got,
+                    shape,
+                    Epilogue { bias, relu },
+                    Some(&mut panel),
+                );
+                for i in 0..mp {
+                    for j in 0..np {
+                        let want = if i < rows && j < cols {
+                            to_bf16(got[i * ldc + j])
+                        } else {
+                            0
+                        };
+                        assert_eq!(panel[a_index(np, i, j)], want, "{path:?} panel {i} {j}");
+                    }
+                }
                 for i in 0..rows {
                     for j in 0..ldc {
                         let g = got[i * ldc + j];
