@@ -325,15 +325,18 @@ pub struct MemberWork {
     pub bf: Bf16Work,
 }
 
-/// Scratch of the bf16 path: packed operands and the padded product of one matmul at a time.
+/// Scratch of the bf16 path: the packed operands of one matmul at a time (see
+/// `kernels::bf16` for their tile-panel layout).
 #[derive(Debug, Clone)]
 pub struct Bf16Work {
     path: Bf16Path,
-    /// bf16 pairs as words (see `bf16::as_u16`).
+    /// A panel (bf16, held as pairs in words so that it is 4-byte aligned).
     a: Vec<u32>,
+    /// B panel.
     b: Vec<u32>,
-    c: Vec<f32>,
-    tmp: Vec<u32>,
+    /// Each hidden layer's output as the A panel of the next layer, written by the forward
+    /// product's store (its padding columns stay zero from allocation).
+    acts: Vec<Vec<u32>>,
     /// If set, the weights are taken to stay fixed for this work's lifetime (propagation): each
     /// layer's packed weights are kept in `wv` after their first use.
     pub fixed_weights: bool,
@@ -346,8 +349,7 @@ impl Default for Bf16Work {
             path: Bf16Path::detect(),
             a: vec![],
             b: vec![],
-            c: vec![],
-            tmp: vec![],
+            acts: vec![],
             fixed_weights: false,
             wv: vec![],
         }
@@ -371,9 +373,11 @@ fn grow<T: Default + Clone>(v: &mut Vec<T>, n: usize) {
     }
 }
 
-/// bf16 `dst (n × cols) = a (n × fan_in) @ W[:, ..cols]` (no bias) for layer `l`, the
+/// bf16 `dst (n × cols) = epilogue(a (n × fan_in) @ W[:, ..cols])` for layer `l`, the
 /// member's layer `idx` (the key of the fixed-weights cache; `cols` must be the same on every
-/// call with that key).
+/// call with that key). The A operand is `a` packed now, or hidden layer `from`'s panel (written
+/// by the preceding product on the same rows); `to` names the hidden layer whose panel this
+/// product writes.
 #[allow(clippy::too_many_arguments)]
 fn matmul_bf16(
     bf: &mut Bf16Work,
@@ -384,20 +388,44 @@ fn matmul_bf16(
     n: usize,
     cols: usize,
     dst: &mut [f32],
+    epi: bf16::Epilogue,
+    from: Option<usize>,
+    to: Option<usize>,
 ) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(cols));
     let Bf16Work {
         path,
         a: pa,
         b: pb,
-        c,
+        acts,
         fixed_weights,
         wv,
-        ..
     } = bf;
-    grow(pa, mp * kp / 2);
-    let pa = bf16::as_u16_mut(pa);
-    bf16::pack_rows(a, n, l.fan_in, l.fan_in, pa, mp, kp);
+    let need = from.into_iter().chain(to).max().map_or(0, |i| i + 1);
+    if acts.len() < need {
+        acts.resize(need, vec![]);
+    }
+    let at = to.unwrap_or(acts.len());
+    let (lo, hi) = acts.split_at_mut(at);
+    let a_panel: &[u16] = match from {
+        Some(f) => {
+            debug_assert!(to.is_none_or(|t| f < t));
+            &bf16::as_u16(&lo[f])[..mp * kp]
+        }
+        None => {
+            grow(pa, mp * kp / 2);
+            let pa = bf16::as_u16_mut(pa);
+            bf16::pack_a(a, n, l.fan_in, l.fan_in, pa, mp, kp);
+            pa
+        }
+    };
+    let out_panel = match to {
+        Some(_) => {
+            grow(&mut hi[0], mp * np / 2);
+            Some(bf16::as_u16_mut(&mut hi[0]))
+        }
+        None => None,
+    };
     let w = &p[l.w..l.b];
     let b: &[u32] = if *fixed_weights {
         if wv.len() <= idx {
@@ -405,22 +433,28 @@ fn matmul_bf16(
         }
         if wv[idx].is_empty() {
             wv[idx] = vec![0; kp / 2 * np];
-            bf16::pack_pairs(w, l.fan_in, cols, l.fan_out, &mut wv[idx], kp, np);
+            bf16::pack_b(w, l.fan_in, cols, l.fan_out, &mut wv[idx], kp, np);
         }
         &wv[idx]
     } else {
         grow(pb, kp / 2 * np);
-        bf16::pack_pairs(w, l.fan_in, cols, l.fan_out, pb, kp, np);
+        bf16::pack_b(w, l.fan_in, cols, l.fan_out, pb, kp, np);
         pb
     };
-    grow(c, mp * np);
-    bf16::gemm(*path, pa, kp, b, np, c, np, mp, np, kp);
-    for (d, s) in dst[..n * cols].chunks_exact_mut(cols).zip(c.chunks_exact(np)) {
-        d.copy_from_slice(&s[..cols]);
-    }
+    let shape = bf16::Shape {
+        m: mp,
+        n: np,
+        k: kp,
+        rows: n,
+        cols,
+        ldc: cols,
+    };
+    bf16::gemm_into(*path, a_panel, b, dst, shape, epi, out_panel);
 }
 
-/// The bf16 version of [`linear`]; layer `idx` of the member (for the fixed-weights cache).
+/// The bf16 version of [`linear`] (bias and ReLU applied as each tile is stored) for layer `idx`
+/// of the member; hidden layers write their panel for the next layer, every layer but the
+/// first reads the previous one's.
 #[allow(clippy::too_many_arguments)]
 fn linear_bf16(
     bf: &mut Bf16Work,
@@ -432,8 +466,14 @@ fn linear_bf16(
     dst: &mut [f32],
     relu: bool,
 ) {
-    matmul_bf16(bf, p, l, idx, a, n, l.fan_out, dst);
-    simd::bias_act(&mut dst[..n * l.fan_out], &p[l.b..l.end()], relu);
+    let epi = bf16::Epilogue {
+        bias: Some(&p[l.b..l.end()]),
+        relu,
+    };
+    let from = idx.checked_sub(1);
+    // Only hidden layers have ReLU; the output layer has no next layer to feed.
+    let to = relu.then_some(idx);
+    matmul_bf16(bf, p, l, idx, a, n, l.fan_out, dst, epi, from, to);
 }
 
 /// After [`forward_hidden`] in bf16: the first `cols` outputs of the last layer without bias,
@@ -450,72 +490,71 @@ pub(crate) fn head_cols_bf16(
     let last = layout.len() - 1;
     let a = if last == 0 { x } else { &w.acts[last - 1] };
     // Its own cache key: the packed weights hold only `cols` columns.
-    matmul_bf16(&mut w.bf, p, &layout[last], layout.len(), a, n, cols, dst);
+    let epi = bf16::Epilogue::default();
+    let from = last.checked_sub(1);
+    matmul_bf16(
+        &mut w.bf,
+        p,
+        &layout[last],
+        layout.len(),
+        a,
+        n,
+        cols,
+        dst,
+        epi,
+        from,
+        None,
+    );
 }
 
 /// bf16 `gw (fan_in × fan_out) = aᵀ g` for `a (n × fan_in)`, `g (n × fan_out)`.
 fn weight_grad_bf16(bf: &mut Bf16Work, l: &LayerLayout, a: &[f32], g: &[f32], n: usize, gw: &mut [f32]) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
     grow(&mut bf.a, kp * mp / 2);
-    bf16::pack_rows_t(a, n, l.fan_in, l.fan_in, &mut bf.a, mp, kp, &mut bf.tmp);
+    bf16::pack_a_t(a, n, l.fan_in, l.fan_in, bf16::as_u16_mut(&mut bf.a), mp, kp);
     grow(&mut bf.b, mp / 2 * np);
-    bf16::pack_pairs(g, n, l.fan_out, l.fan_out, &mut bf.b, mp, np);
-    grow(&mut bf.c, kp * np);
+    bf16::pack_b(g, n, l.fan_out, l.fan_out, &mut bf.b, mp, np);
+    let shape = bf16::Shape {
+        m: kp,
+        n: np,
+        k: mp,
+        rows: l.fan_in,
+        cols: l.fan_out,
+        ldc: l.fan_out,
+    };
     bf16::gemm(
         bf.path,
         bf16::as_u16(&bf.a),
-        mp,
         &bf.b,
-        np,
-        &mut bf.c,
-        np,
-        kp,
-        np,
-        mp,
+        gw,
+        shape,
+        bf16::Epilogue::default(),
     );
-    for (d, s) in gw[..l.fan_in * l.fan_out]
-        .chunks_exact_mut(l.fan_out)
-        .zip(bf.c.chunks_exact(np))
-    {
-        d.copy_from_slice(&s[..l.fan_out]);
-    }
 }
 
 /// bf16 `da (n × fan_in) = g Wᵀ` for `g (n × fan_out)`.
 fn input_grad_bf16(bf: &mut Bf16Work, p: &[f32], l: &LayerLayout, g: &[f32], n: usize, da: &mut [f32]) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
     grow(&mut bf.a, mp * np / 2);
-    bf16::pack_rows(g, n, l.fan_out, l.fan_out, bf16::as_u16_mut(&mut bf.a), mp, np);
+    bf16::pack_a(g, n, l.fan_out, l.fan_out, bf16::as_u16_mut(&mut bf.a), mp, np);
     grow(&mut bf.b, np / 2 * kp);
-    bf16::pack_pairs_t(
-        &p[l.w..l.b],
-        l.fan_in,
-        l.fan_out,
-        l.fan_out,
-        &mut bf.b,
-        kp,
-        np,
-        &mut bf.tmp,
-    );
-    grow(&mut bf.c, mp * kp);
+    bf16::pack_b_t(&p[l.w..l.b], l.fan_in, l.fan_out, l.fan_out, &mut bf.b, kp, np);
+    let shape = bf16::Shape {
+        m: mp,
+        n: kp,
+        k: np,
+        rows: n,
+        cols: l.fan_in,
+        ldc: l.fan_in,
+    };
     bf16::gemm(
         bf.path,
         bf16::as_u16(&bf.a),
-        np,
         &bf.b,
-        kp,
-        &mut bf.c,
-        kp,
-        mp,
-        kp,
-        np,
+        da,
+        shape,
+        bf16::Epilogue::default(),
     );
-    for (d, s) in da[..n * l.fan_in]
-        .chunks_exact_mut(l.fan_in)
-        .zip(bf.c.chunks_exact(kp))
-    {
-        d.copy_from_slice(&s[..l.fan_in]);
-    }
 }
 
 /// One layer forward in `precision`.
