@@ -1,6 +1,7 @@
 //! The efficiency options of `mbns run` (`loop.search = "imagine"`, the `greedy` and
-//! `empty-cells` transfer rules, `loop.anchor`, `loop.drop_refused_end`): the same bits on 1 and
-//! 2 threads, the same results after SIGKILL and resume, and `mbns ratio` against a baseline run.
+//! `empty-cells` transfer rules, `loop.anchor`, `loop.drop_refused_end`, `loop.drop_early_end`,
+//! `model.history`): the same bits on 1 and 2 threads, the same results after SIGKILL and resume,
+//! and `mbns ratio` against a baseline run.
 
 use std::path::Path;
 use std::process::Command;
@@ -66,15 +67,25 @@ fn run_threads(cfg: &Path, out: &Path, threads: usize) {
 #[test]
 fn efficiency_options_are_thread_independent_and_resume_bit_identically() {
     let dir = tempfile::tempdir().unwrap();
-    for (name, extra) in [
-        ("greedy", "transfer = \"greedy\"\n"),
+    for (name, extra, model) in [
+        ("greedy", "transfer = \"greedy\"\n", ""),
         (
             "cells",
             "transfer = \"empty-cells\"\nanchor = true\ntransfer_k = 2\n",
+            "",
+        ),
+        (
+            "history",
+            "transfer = \"greedy\"\ndrop_early_end = true\n",
+            "history = true\n",
         ),
     ] {
+        let early = name == "history";
         let cfg = dir.path().join(format!("{name}.toml"));
-        std::fs::write(&cfg, BASE.replace("[loop]\n", &format!("[loop]\n{extra}"))).unwrap();
+        let text = BASE
+            .replace("[loop]\n", &format!("[loop]\n{extra}"))
+            .replace("[model]\n", &format!("[model]\n{model}"));
+        std::fs::write(&cfg, text).unwrap();
         let (one, two) = (
             dir.path().join(format!("{name}1")),
             dir.path().join(format!("{name}2")),
@@ -96,7 +107,8 @@ fn efficiency_options_are_thread_independent_and_resume_bit_identically() {
             );
         }
         // Refused ends are dropped: each transferred episode that ended before the horizon on a
-        // move refused outright (its last state repeated) keeps one transition less.
+        // move refused outright (its last state repeated) keeps one transition less; with
+        // drop_early_end, every episode that ended before the horizon does.
         let (_, lengths) = Npz::read(one.join("data.npz")).unwrap().ints("lengths").unwrap();
         let arch = Npz::read(one.join("archive.npz")).unwrap();
         let (_, real_len) = arch.ints("lengths").unwrap();
@@ -107,11 +119,17 @@ fn efficiency_options_are_thread_independent_and_resume_bit_identically() {
         for (i, (kept, real)) in lengths[6..].iter().zip(&real_len).enumerate() {
             let l = *real as usize;
             let st = &states[i * (h + 1) * o..(i + 1) * (h + 1) * o];
-            let stayed = l < h && st[(l - 1) * o..l * o] == st[l * o..(l + 1) * o];
+            let stayed = l < h && (early || st[(l - 1) * o..l * o] == st[l * o..(l + 1) * o]);
             dropped += usize::from(stayed);
             assert_eq!(*kept, real - i64::from(stayed), "{name}: episode {i}");
         }
         assert!(dropped > 0, "{name}: no refused end to drop");
+        if early {
+            // The model reads the step before: its header says so, and its input is twice as wide.
+            let m = mbns::model::EnsembleModel::load(one.join("model.mbns")).unwrap();
+            assert!(m.config.history && m.norm.history);
+            assert_eq!(m.net.arch.in_dim, 2 * (m.obs_dim + m.act_dim));
+        }
 
         let cut = dir.path().join(format!("{name}cut"));
         let first = cut.join("checkpoints").join("iter-0001");

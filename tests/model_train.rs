@@ -350,7 +350,7 @@ fn propagation_modes() {
     // disagreement = mean over pairs of the normalised squared mean difference.
     let mut p = Propagator::new(&model, n, Propagation::Mean);
     let mut dis = vec![0.0; n];
-    p.disagreement(obs, act, &mut dis);
+    p.disagreement(obs, act, None, &mut dis);
     for i in 0..n {
         let mut s = 0.0;
         let mut pairs = 0;

@@ -341,7 +341,7 @@ pub fn run(a: RunArgs, quiet: bool) -> Result<()> {
             bail!("--set with --resume: a resumed run keeps the configuration it started with")
         }
         (Some(dir), None) => {
-            let cfg = RunConfig::from_file(&dir.join("config.toml"))?;
+            let cfg = RunConfig::from_run_folder(dir)?;
             (cfg, dir.clone(), true)
         }
         (Some(_), Some(_)) => bail!("give either CONFIG or --resume DIR, not both"),

@@ -4,6 +4,22 @@ pub mod npz;
 
 use crate::policy::Trajectories;
 
+/// Which episodes lose their last transition when trajectories become training data: an episode
+/// that ended before the horizon may end on a step that shows the environment's termination rule
+/// rather than its dynamics (the search applies that rule itself, `loop.model_termination`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EndDrop {
+    /// Keep every transition (the study's).
+    #[default]
+    Keep,
+    /// Drop it where the move was refused outright (next observation = observation: the arm
+    /// stayed where it was); a catch or an arm move refused at its second substep stays.
+    Refused,
+    /// Drop it for every episode that ended before the horizon (also the arm's half-done moves,
+    /// which a model of the arm's second differences cannot fit, and catches).
+    Early,
+}
+
 /// Every executed transition `(s_t, a_t, s_{t+1})` of a set of episodes, row-major f64.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Transitions {
@@ -48,15 +64,26 @@ impl Transitions {
     /// Appends every transition of every trajectory in `tr`, including the one into the terminal
     /// state; episodes are numbered after those already held.
     pub fn extend_from(&mut self, tr: &Trajectories) {
-        self.extend_with(tr, false);
+        self.extend_with(tr, EndDrop::Keep);
     }
 
-    /// [`Transitions::extend_from`]; with `drop_refused_end`, without the last transition of each
-    /// episode that ended before the horizon on a move the system refused outright (its next
-    /// observation equals its observation: the arm stayed where it was). A catch, or an arm move
-    /// refused only at its second substep, moved the state and stays. An episode left empty is
-    /// skipped.
-    pub fn extend_with(&mut self, tr: &Trajectories, drop_refused_end: bool) {
+    /// For each transition, the row just before it in the same episode (whose `next_obs` is this
+    /// row's `obs`), or `None` where an episode starts (or the rows are not consecutive steps).
+    pub fn previous_rows(&self) -> Vec<Option<usize>> {
+        let o = self.obs_dim;
+        (0..self.len())
+            .map(|r| {
+                (r > 0
+                    && self.episode[r - 1] == self.episode[r]
+                    && self.next_obs[(r - 1) * o..r * o] == self.obs[r * o..(r + 1) * o])
+                    .then(|| r - 1)
+            })
+            .collect()
+    }
+
+    /// [`Transitions::extend_from`], leaving out the last transition of some episodes that ended
+    /// before the horizon (see [`EndDrop`]). An episode left empty is skipped.
+    pub fn extend_with(&mut self, tr: &Trajectories, drop: EndDrop) {
         assert_eq!((tr.obs_dim, tr.act_dim), (self.obs_dim, self.act_dim));
         let (o, a) = (self.obs_dim, self.act_dim);
         for i in 0..tr.n {
@@ -64,11 +91,13 @@ impl Transitions {
             let mut len = tr.lengths[i];
             let s = tr.states_of(i);
             let ac = tr.actions_of(i);
-            if drop_refused_end
-                && len > 0
-                && len < tr.horizon
-                && s[(len - 1) * o..len * o] == s[len * o..(len + 1) * o]
-            {
+            let early = len > 0 && len < tr.horizon;
+            let dropped = match drop {
+                EndDrop::Keep => false,
+                EndDrop::Refused => early && s[(len - 1) * o..len * o] == s[len * o..(len + 1) * o],
+                EndDrop::Early => early,
+            };
+            if dropped {
                 len -= 1;
                 if len == 0 {
                     continue;
@@ -308,8 +337,28 @@ mod tests {
         );
         let mut all = Transitions::new(o, a);
         all.extend_from(&tr);
+        let mut every = Transitions::new(o, a);
+        every.extend_with(&tr, EndDrop::Early);
+        assert_eq!(
+            all.len() - every.len(),
+            refused + moved_early,
+            "one transition per early end"
+        );
+        for (i, &l) in every.lengths.iter().enumerate() {
+            assert_eq!(l as usize, tr.lengths[i] - usize::from(tr.lengths[i] < h));
+        }
+        // Consecutive steps of one episode chain; each episode starts afresh.
+        let prev = every.previous_rows();
+        let mut at = 0;
+        for &l in &every.lengths {
+            assert_eq!(prev[at], None);
+            for t in 1..l as usize {
+                assert_eq!(prev[at + t], Some(at + t - 1));
+            }
+            at += l as usize;
+        }
         let mut kept = Transitions::new(o, a);
-        kept.extend_with(&tr, true);
+        kept.extend_with(&tr, EndDrop::Refused);
         assert_eq!(all.len() - kept.len(), refused, "one transition per refused end");
         let mut at = 0;
         for (i, &l) in kept.lengths.iter().enumerate() {

@@ -22,7 +22,20 @@ pub trait ClosedLoop {
     fn act_dim(&self) -> usize;
     /// Rolls out row `b` of `params` (`B × P`) from row `b` of `init` (`B × obs`) for `steps`
     /// steps, writing every state, the initial one first, into `traj` (`B × (steps+1) × obs`).
-    fn rollout(&self, params: &[f64], init: &[f64], steps: usize, traj: &mut [f64]);
+    /// `prev`: the real step before each start state (`s_{t-1}`, `a_{t-1}`), for a model that
+    /// reads it ([`ClosedLoop::uses_history`]); `None`: every start is an episode's first state.
+    fn rollout(
+        &self,
+        params: &[f64],
+        init: &[f64],
+        prev: crate::model::BatchPrev,
+        steps: usize,
+        traj: &mut [f64],
+    );
+    /// Whether the model reads the step before the current one (then the errors pass `prev`).
+    fn uses_history(&self) -> bool {
+        false
+    }
 }
 
 /// The ensemble as a [`ClosedLoop`] model, propagating with `mode`.
@@ -46,11 +59,23 @@ impl ClosedLoop for ModelClosedLoop<'_> {
     fn act_dim(&self) -> usize {
         self.model.act_dim
     }
-    fn rollout(&self, params: &[f64], init: &[f64], steps: usize, traj: &mut [f64]) {
+    fn rollout(
+        &self,
+        params: &[f64],
+        init: &[f64],
+        prev: crate::model::BatchPrev,
+        steps: usize,
+        traj: &mut [f64],
+    ) {
         let ctrl = Controller::new(self.model.obs_dim, self.model.act_dim);
         let mut fin = vec![0.0; init.len()];
-        let spec = crate::model::RolloutSpec::new(&ctrl, params, init, steps).with_mode(self.mode, self.seed);
+        let spec = crate::model::RolloutSpec::new(&ctrl, params, init, steps)
+            .with_mode(self.mode, self.seed)
+            .with_prev(prev);
         crate::model::rollout(self.model, &spec, &mut fin, Some(traj));
+    }
+    fn uses_history(&self) -> bool {
+        self.model.norm.history
     }
 }
 
@@ -179,15 +204,33 @@ pub fn prediction_errors(
             .collect();
         let mut abs = Vec::with_capacity(starts.len() * o);
         let mut per_dim = vec![0.0; o];
+        let history = model.uses_history();
         for chunk in starts.chunks(MAX_BATCH) {
             let mut start = Vec::with_capacity(chunk.len() * o);
             let mut params = Vec::with_capacity(chunk.len() * test.n_params);
+            let (mut ps, mut pa) = (vec![], vec![]);
+            let mut act = vec![0.0; a];
             for &(i, t) in chunk {
-                start.extend_from_slice(&test.states_of(i)[t * o..(t + 1) * o]);
+                let st = test.states_of(i);
+                start.extend_from_slice(&st[t * o..(t + 1) * o]);
                 params.extend_from_slice(test.params_of(i));
+                if history {
+                    // The real step before s_t: s_{t-1} and the (clipped) action taken there; at
+                    // t = 0 the reset stands in (s_0, no action), as in training.
+                    let p = t.saturating_sub(1);
+                    ps.extend_from_slice(&st[p * o..(p + 1) * o]);
+                    if t == 0 {
+                        act.fill(0.0);
+                    } else {
+                        ctrl.act(test.params_of(i), &st[p * o..(p + 1) * o], &mut act);
+                        act.iter_mut().for_each(|x| *x = x.clamp(-1.0, 1.0));
+                    }
+                    pa.extend_from_slice(&act);
+                }
             }
+            let prev = history.then_some((&ps[..], &pa[..]));
             let mut traj = vec![0.0; chunk.len() * (n + 1) * o];
-            model.rollout(&params, &start, n, &mut traj);
+            model.rollout(&params, &start, prev, n, &mut traj);
             for (b, &(i, t)) in chunk.iter().enumerate() {
                 let real = &test.states_of(i)[(t + n) * o..(t + n + 1) * o];
                 let pred = &traj[(b * (n + 1) + n) * o..(b * (n + 1) + n + 1) * o];
@@ -219,7 +262,7 @@ pub fn prediction_errors(
     let mut along_cnt = vec![0usize; t_max + 1];
     along_cnt[0] = test.n;
     let mut traj = vec![0.0; test.n * (t_max + 1) * o];
-    model.rollout(&test.params, &start, t_max, &mut traj);
+    model.rollout(&test.params, &start, None, t_max, &mut traj);
     for b in 0..test.n {
         for k in 1..=test.steps[b] {
             let s = &traj[(b * (t_max + 1) + k) * o..(b * (t_max + 1) + k + 1) * o];
@@ -291,7 +334,14 @@ mod tests {
         fn act_dim(&self) -> usize {
             self.a
         }
-        fn rollout(&self, params: &[f64], init: &[f64], steps: usize, traj: &mut [f64]) {
+        fn rollout(
+            &self,
+            params: &[f64],
+            init: &[f64],
+            _prev: crate::model::BatchPrev,
+            steps: usize,
+            traj: &mut [f64],
+        ) {
             let ctrl = Controller::new(self.o, self.a);
             let p = ctrl.n_params();
             for (b, s0) in init.chunks_exact(self.o).enumerate() {
@@ -379,6 +429,94 @@ mod tests {
         // Along the full rollout the error grows from 0.
         assert_eq!(e.along[0], 0.0);
         assert!(e.along[30] > e.along[1]);
+    }
+
+    /// Predicts `s + (s - s_prev)` (constant speed) and checks the step before it is given: the
+    /// real previous state with the controller's clipped action there, or the reset's stand-in.
+    struct ConstantSpeed {
+        o: usize,
+        a: usize,
+    }
+    impl ClosedLoop for ConstantSpeed {
+        fn obs_dim(&self) -> usize {
+            self.o
+        }
+        fn act_dim(&self) -> usize {
+            self.a
+        }
+        fn uses_history(&self) -> bool {
+            true
+        }
+        fn rollout(
+            &self,
+            params: &[f64],
+            init: &[f64],
+            prev: crate::model::BatchPrev,
+            steps: usize,
+            traj: &mut [f64],
+        ) {
+            let (o, a) = (self.o, self.a);
+            let ctrl = Controller::new(o, a);
+            let p = ctrl.n_params();
+            let n = init.len() / o;
+            let (ps, pa) = prev.unwrap_or((init, &[]));
+            for b in 0..n {
+                let (s0, p0) = (&init[b * o..(b + 1) * o], &ps[b * o..(b + 1) * o]);
+                if !pa.is_empty() {
+                    let mut want = vec![0.0; a];
+                    if s0 != p0 {
+                        ctrl.act(&params[b * p..(b + 1) * p], p0, &mut want);
+                        want.iter_mut().for_each(|x| *x = x.clamp(-1.0, 1.0));
+                    }
+                    assert_eq!(&pa[b * a..(b + 1) * a], &want[..], "row {b}");
+                }
+                let t = &mut traj[b * (steps + 1) * o..(b + 1) * (steps + 1) * o];
+                t[..o].copy_from_slice(s0);
+                let mut last = p0.to_vec();
+                for k in 0..steps {
+                    for d in 0..o {
+                        let (cur, before) = (t[k * o + d], last[d]);
+                        t[(k + 1) * o + d] = 2.0 * cur - before;
+                        last[d] = cur;
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn n_step_errors_give_a_history_model_the_real_step_before() {
+        let (o, a) = (2, 1);
+        let m = ConstantSpeed { o, a };
+        let ctrl = Controller::new(o, a);
+        let p = ctrl.n_params();
+        let (slots, len, c) = (31, 30, 0.01);
+        let params: Vec<f64> = (0..2 * p)
+            .map(|i| ((i * 7919) % 1000) as f64 / 100.0 - 5.0)
+            .collect();
+        let mut states = vec![f64::NAN; 2 * slots * o];
+        for i in 0..2 {
+            for t in 0..=len {
+                for d in 0..o {
+                    states[(i * slots + t) * o + d] = 0.5 + c * t as f64;
+                }
+            }
+        }
+        let test = TestTrajectories {
+            n: 2,
+            n_params: p,
+            slots,
+            obs_dim: o,
+            params,
+            states,
+            steps: vec![len, len],
+        };
+        let e = prediction_errors(&m, &test, &[1, 20]).unwrap();
+        // Only the starts at t = 0 (no speed yet known) miss, by c per dimension.
+        let one = &e.horizons[0].stats;
+        assert!((one.mean - c / len as f64).abs() < 1e-12, "{one:?}");
+        let twenty = &e.horizons[1].stats;
+        assert!((twenty.mean - 20.0 * c / 11.0).abs() < 1e-12, "{twenty:?}");
     }
 
     #[test]

@@ -207,6 +207,10 @@ pub struct LoopSection {
     /// it was): it shows the termination rule, which the search applies itself
     /// (`model_termination`), not the dynamics. Catches and half-done moves stay.
     pub drop_refused_end: bool,
+    /// Leave out the last transition of *every* episode that ended before the horizon (implies
+    /// `drop_refused_end`): the arm's moves refused at their second substep are half moves, which
+    /// a model of the arm's second differences (`model.history`) cannot fit.
+    pub drop_early_end: bool,
     /// Retrain every this many iterations (1: after every iteration).
     pub retrain_every: usize,
     /// Warm-start retraining from the current weights instead of from scratch.
@@ -230,6 +234,20 @@ pub struct LoopSection {
     pub checkpoint_every: Option<usize>,
 }
 
+impl LoopSection {
+    /// Which episode ends the training data leaves out.
+    pub fn end_drop(&self) -> crate::data::EndDrop {
+        use crate::data::EndDrop;
+        if self.drop_early_end {
+            EndDrop::Early
+        } else if self.drop_refused_end {
+            EndDrop::Refused
+        } else {
+            EndDrop::Keep
+        }
+    }
+}
+
 impl Default for LoopSection {
     fn default() -> Self {
         Self {
@@ -241,6 +259,7 @@ impl Default for LoopSection {
             imagine_add: 10,
             anchor: false,
             drop_refused_end: false,
+            drop_early_end: false,
             retrain_every: 1,
             warm_start: false,
             real_budget: None,
@@ -355,6 +374,21 @@ impl RunConfig {
             cfg.eval.test = Some(std::path::absolute(&joined).unwrap_or(joined));
         }
         Ok(cfg)
+    }
+
+    /// The configuration a run folder's `config.toml` records. Folders written before the
+    /// initializer's options were typed list every initializer's options; each keeps its own
+    /// method's ([`own_init_options`]), as a sweep cell does.
+    pub fn from_run_folder(dir: &Path) -> Result<Self> {
+        let path = dir.join("config.toml");
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        if let Ok(cfg) = Self::from_toml(&text) {
+            return Ok(cfg);
+        }
+        let t: toml::Table = toml::from_str(&text).map_err(|e| Error::bad_file(&path, e.message()))?;
+        toml::Value::Table(own_init_options(t))
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::bad_file(&path, e.message()))
     }
 
     /// Parses TOML text; the error message names the key (and line) at fault.
@@ -677,6 +711,29 @@ mod tests {
     use std::time::Duration;
 
     use super::*;
+
+    #[test]
+    fn a_run_folder_from_before_typed_options_is_read_with_its_own_options() {
+        let dir = tempfile::tempdir().unwrap();
+        // An older build wrote every initializer's options into the resolved configuration.
+        let old = "seed = 3\n[env]\nname = \"redundant_arm\"\n[init]\nmethod = \"random-actions\"\n\
+                   [init.options]\nrepeat = 2\nbeta = 1.0\n";
+        std::fs::write(dir.path().join("config.toml"), old).unwrap();
+        assert!(
+            RunConfig::from_toml(old)
+                .unwrap_err()
+                .contains("init.options.beta")
+        );
+        let cfg = RunConfig::from_run_folder(dir.path()).unwrap();
+        assert_eq!(cfg.seed, 3);
+        assert_eq!(cfg.init.method.name(), "random-actions");
+        assert!(cfg.to_toml().contains("repeat = 2") && !cfg.to_toml().contains("beta ="));
+        // What is wrong for every initializer is still refused by name.
+        let bad = old.replace("beta = 1.0", "bogus = 1");
+        std::fs::write(dir.path().join("config.toml"), bad).unwrap();
+        let e = RunConfig::from_run_folder(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("bogus"), "{e}");
+    }
 
     #[test]
     fn checkpoint_rules() {

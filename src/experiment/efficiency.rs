@@ -31,7 +31,7 @@ impl RunCoverage {
     /// Reads `dir/config.toml` (the resolved configuration `mbns run` writes) and
     /// `dir/evaluated.npz`.
     pub fn read(dir: &Path) -> Result<Self> {
-        let cfg = RunConfig::from_file(&dir.join("config.toml"))?;
+        let cfg = RunConfig::from_run_folder(dir)?;
         let env = crate::env::make(&cfg.env.name)?;
         let path = dir.join("evaluated.npz");
         let (shape, bd) = Npz::read(&path)?.floats("bd")?;

@@ -117,12 +117,21 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<EnsembleModel, String> {
     let (json, weights) = split(bytes)?;
     let h: Header = serde_json::from_slice(json).map_err(|e| format!("bad header: {e}"))?;
     let a = &h.arch;
+    let copies = if h.config.history { 2 } else { 1 };
     if h.obs_dim == 0
         || h.act_dim == 0
-        || h.obs_dim.checked_add(h.act_dim) != Some(a.in_dim)
+        || h.obs_dim
+            .checked_add(h.act_dim)
+            .and_then(|d| d.checked_mul(copies))
+            != Some(a.in_dim)
         || h.obs_dim.checked_mul(2) != Some(a.out_dim)
     {
-        return Err("header dimensions are inconsistent (in_dim = obs + act, out_dim = 2 obs)".into());
+        return Err(
+            "header dimensions are inconsistent (in_dim = obs + act, twice that with history; out_dim = 2 obs)".into(),
+        );
+    }
+    if h.config.history != h.normalizer.history {
+        return Err("header: the configuration's history and the normaliser's disagree".into());
     }
     if a.members == 0 || a.hidden.is_empty() || a.hidden.contains(&0) {
         return Err("header architecture needs members > 0 and non-empty hidden layers".into());

@@ -41,7 +41,7 @@ pub mod train;
 pub use evaluator::ModelEvaluator;
 pub use network::{Arch, Ensemble, LogStdBounds, Precision};
 pub use normalizer::Normalizer;
-pub use propagate::{Projection, Propagation, Propagator, RolloutSpec, rollout};
+pub use propagate::{BatchPrev, Projection, Propagation, Propagator, RolloutSpec, rollout};
 pub use train::{CheckedTrainConfig, EpochStats, TrainConfig, TrainSummary, train};
 
 /// A trained model: network, normaliser, and how it was made.

@@ -1,6 +1,13 @@
 //! What the network's inputs and outputs mean: the input is `(s, a)` z-scored per dimension, the
 //! target is `s' - s` z-scored per dimension. Statistics are fitted on all the data (before the
 //! holdout split, as the study does) and saved with the model.
+//!
+//! With history (`model.history`), the input is `(s_t, a_t, s_t - s_{t-1}, a_{t-1})` and the
+//! target the change of the state's change, `(s_{t+1} - s_t) - (s_t - s_{t-1})`: a state that
+//! holds positions but no speeds (the arm) is Markov in two observations, and a second-order
+//! system's second difference is what its actions set. At an episode's first step the reset
+//! observation stands in for the missing one (`s_{-1} = s_0`, `a_{-1} = 0`), in training, search
+//! and prediction errors alike.
 
 use serde::{Deserialize, Serialize};
 
@@ -15,7 +22,14 @@ pub struct Normalizer {
     pub in_std: Vec<f64>,
     pub out_mean: Vec<f64>,
     pub out_std: Vec<f64>,
+    /// Inputs and targets with history (see the module documentation).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub history: bool,
 }
+
+/// The step before a row: its observation `s_{t-1}` and action `a_{t-1}`. `None` where there is
+/// none (an episode's first step), which stands for `(s_t, 0)`.
+pub type Prev<'a> = Option<(&'a [f64], &'a [f64])>;
 
 /// Mean and sample standard deviation (N − 1, like `torch.std`) of column `j` of a row-major
 /// matrix produced by `get(row, j)`; a std below `floor` becomes 1.
@@ -33,36 +47,62 @@ fn column_stats(n: usize, dim: usize, floor: f64, get: impl Fn(usize, usize) -> 
 }
 
 impl Normalizer {
-    /// Fits the statistics on every transition of `data` (which must be finite and non-empty).
-    pub fn fit(data: &Transitions, std_floor: f64) -> Self {
+    /// Fits the statistics on every transition of `data` (which must be finite and non-empty),
+    /// with history or without.
+    pub fn fit(data: &Transitions, std_floor: f64, history: bool) -> Self {
         let (o, a, n) = (data.obs_dim, data.act_dim, data.len());
-        let (in_mean, in_std) = column_stats(n, o + a, std_floor, |i, j| {
+        let prev = if history { data.previous_rows() } else { vec![] };
+        // s_{t-1}[j] of row i (s_t where an episode starts), a_{t-1}[j] (0 there).
+        let ps = |i: usize, j: usize| prev[i].map_or(data.obs[i * o + j], |p| data.obs[p * o + j]);
+        let pa = |i: usize, j: usize| prev[i].map_or(0.0, |p| data.act[p * a + j]);
+        let width = if history { 2 * (o + a) } else { o + a };
+        let (in_mean, in_std) = column_stats(n, width, std_floor, |i, j| {
             if j < o {
                 data.obs[i * o + j]
-            } else {
+            } else if j < o + a {
                 data.act[i * a + j - o]
+            } else if j < 2 * o + a {
+                data.obs[i * o + j - o - a] - ps(i, j - o - a)
+            } else {
+                pa(i, j - 2 * o - a)
             }
         });
         let (out_mean, out_std) = column_stats(n, o, std_floor, |i, j| {
-            data.next_obs[i * o + j] - data.obs[i * o + j]
+            let d = data.next_obs[i * o + j] - data.obs[i * o + j];
+            if history {
+                d - (data.obs[i * o + j] - ps(i, j))
+            } else {
+                d
+            }
         });
         Self {
             in_mean,
             in_std,
             out_mean,
             out_std,
+            history,
         }
+    }
+
+    /// Input width of the network: `obs + act`, twice that with history.
+    pub fn in_dim(&self) -> usize {
+        self.in_mean.len()
     }
 
     /// Refuses statistics that overflowed (values like ±1e200 square to infinity): the error
     /// names the column, so training fails instead of writing a model nothing can load.
     pub fn check_finite(&self) -> Result<()> {
         let o = self.out_mean.len();
+        let a = self.in_mean.len() / (1 + usize::from(self.history)) - o;
         let col = |j: usize| {
             if j < o {
                 format!("obs column {j}")
-            } else {
+            } else if j < o + a {
                 format!("act column {}", j - o)
+            } else if j < 2 * o + a {
+                format!("obs change column {}", j - o - a)
+            } else {
+                format!("previous act column {}", j - 2 * o - a)
             }
         };
         for (j, (m, s)) in self.in_mean.iter().zip(&self.in_std).enumerate() {
@@ -91,8 +131,9 @@ impl Normalizer {
 
     /// Checks the shapes against `(obs_dim, act_dim)` and that every value is finite, std > 0.
     pub fn validate(&self, obs_dim: usize, act_dim: usize) -> std::result::Result<(), String> {
-        if self.in_mean.len() != obs_dim + act_dim
-            || self.in_std.len() != obs_dim + act_dim
+        let width = (obs_dim + act_dim) * if self.history { 2 } else { 1 };
+        if self.in_mean.len() != width
+            || self.in_std.len() != width
             || self.out_mean.len() != obs_dim
             || self.out_std.len() != obs_dim
         {
@@ -112,25 +153,52 @@ impl Normalizer {
         Ok(())
     }
 
-    /// Writes the normalised input of `(obs, act)` into `dst (obs_dim + act_dim)`.
+    /// Writes the normalised input of `(obs, act)` into `dst` ([`Normalizer::in_dim`]); with
+    /// history, `prev` is the step before (`None`: the reset stands in).
     #[inline]
-    pub fn input(&self, obs: &[f64], act: &[f64], dst: &mut [f32]) {
-        let o = obs.len();
-        for (j, (d, &x)) in dst.iter_mut().zip(obs.iter().chain(act)).enumerate() {
-            *d = ((x - self.in_mean[j]) / self.in_std[j]) as f32;
-            debug_assert!(j < o + act.len());
+    pub fn input(&self, obs: &[f64], act: &[f64], prev: Prev, dst: &mut [f32]) {
+        let (o, a) = (obs.len(), act.len());
+        let z = |j: usize, x: f64| ((x - self.in_mean[j]) / self.in_std[j]) as f32;
+        for (j, &x) in obs.iter().enumerate() {
+            dst[j] = z(j, x);
+        }
+        for (j, &x) in act.iter().enumerate() {
+            dst[o + j] = z(o + j, x);
+        }
+        if self.history {
+            for j in 0..o {
+                let d = prev.map_or(0.0, |(ps, _)| obs[j] - ps[j]);
+                dst[o + a + j] = z(o + a + j, d);
+            }
+            for j in 0..a {
+                let x = prev.map_or(0.0, |(_, pa)| pa[j]);
+                dst[2 * o + a + j] = z(2 * o + a + j, x);
+            }
         }
     }
 
-    /// Writes the normalised target of `(obs, next_obs)` into `dst (obs_dim)`.
+    /// Writes the normalised target of `(obs, next_obs)` into `dst (obs_dim)`; `prev` as in
+    /// [`Normalizer::input`].
     #[inline]
-    pub fn target(&self, obs: &[f64], next: &[f64], dst: &mut [f32]) {
+    pub fn target(&self, obs: &[f64], next: &[f64], prev: Prev, dst: &mut [f32]) {
         for j in 0..dst.len() {
-            dst[j] = ((next[j] - obs[j] - self.out_mean[j]) / self.out_std[j]) as f32;
+            let y = next[j] - obs[j] - self.base(j, obs, prev);
+            dst[j] = ((y - self.out_mean[j]) / self.out_std[j]) as f32;
         }
     }
 
-    /// The state difference in physical units of a normalised predicted mean, for dimension `j`.
+    /// What the target is measured from, for dimension `j`: 0, or with history the last change
+    /// `s_t - s_{t-1}` (0 at the reset).
+    #[inline]
+    pub fn base(&self, j: usize, obs: &[f64], prev: Prev) -> f64 {
+        match prev {
+            Some((ps, _)) if self.history => obs[j] - ps[j],
+            _ => 0.0,
+        }
+    }
+
+    /// The state difference in physical units of a normalised predicted mean, for dimension `j`,
+    /// before [`Normalizer::base`] is added.
     #[inline]
     pub fn delta(&self, j: usize, mu: f32) -> f64 {
         mu as f64 * self.out_std[j] + self.out_mean[j]
@@ -194,7 +262,7 @@ mod tests {
 
     #[test]
     fn z_scores_with_sample_std_and_floor() {
-        let n = Normalizer::fit(&data(), 1e-12);
+        let n = Normalizer::fit(&data(), 1e-12, false);
         assert_eq!(n.in_mean, vec![2.0, 3.0, -2.0]);
         let s = (10.0f64 / 4.0).sqrt();
         assert!((n.in_std[0] - s).abs() < 1e-12);
@@ -202,9 +270,60 @@ mod tests {
         assert_eq!(n.out_mean, vec![2.0, 0.0]);
         assert_eq!(n.out_std[1], 1.0);
         let mut x = [0.0f32; 3];
-        n.input(&[4.0, 3.0], &[0.0], &mut x);
+        n.input(&[4.0, 3.0], &[0.0], None, &mut x);
         assert!((x[0] as f64 - 2.0 / s).abs() < 1e-6 && x[1] == 0.0);
         assert!((n.delta(0, 0.5) - (0.5 * s + 2.0)).abs() < 1e-12);
+    }
+
+    /// Two episodes of a 1-D position `x_t = t^2` (episode 0) and `3t` (episode 1), act `t`.
+    fn two_episodes() -> Transitions {
+        let mut t = Transitions::new(1, 1);
+        for (ep, f) in [(0u64, (|k: f64| k * k) as fn(f64) -> f64), (1, |k| 3.0 * k)] {
+            for k in 0..4 {
+                let k = k as f64;
+                t.obs.push(f(k));
+                t.act.push(k);
+                t.next_obs.push(f(k + 1.0));
+                t.episode.push(ep);
+            }
+            t.lengths.push(4);
+        }
+        t
+    }
+
+    #[test]
+    fn history_inputs_are_the_last_change_and_action_and_the_target_the_second_difference() {
+        let d = two_episodes();
+        assert_eq!(
+            d.previous_rows(),
+            vec![None, Some(0), Some(1), Some(2), None, Some(4), Some(5), Some(6)]
+        );
+        let n = Normalizer::fit(&d, 1e-12, true);
+        assert_eq!(n.in_dim(), 4);
+        // Targets (x_{t+1} - x_t) - (x_t - x_{t-1}), the reset standing in at t = 0:
+        // episode 0: 1, 2, 2, 2; episode 1: 3, 0, 0, 0.
+        assert!((n.out_mean[0] - 10.0 / 8.0).abs() < 1e-12, "{:?}", n.out_mean);
+        // Inputs: change x_t - x_{t-1}: 0, 1, 3, 5, 0, 3, 3, 3; previous action 0, 0, 1, 2, 0, 0, 1, 2.
+        assert!((n.in_mean[2] - 18.0 / 8.0).abs() < 1e-12);
+        assert!((n.in_mean[3] - 6.0 / 8.0).abs() < 1e-12);
+        let mut x = [0.0f32; 4];
+        n.input(&[4.0], &[2.0], Some((&[1.0], &[1.0])), &mut x);
+        let z = |j: usize, v: f64| ((v - n.in_mean[j]) / n.in_std[j]) as f32;
+        assert_eq!(x, [z(0, 4.0), z(1, 2.0), z(2, 3.0), z(3, 1.0)]);
+        // No step before: the reset stands in (no change, no action).
+        n.input(&[4.0], &[2.0], None, &mut x);
+        assert_eq!(x[2..], [z(2, 0.0), z(3, 0.0)]);
+        let mut y = [0.0f32];
+        n.target(&[4.0], &[9.0], Some((&[1.0], &[1.0])), &mut y);
+        assert_eq!(y[0], ((2.0 - n.out_mean[0]) / n.out_std[0]) as f32);
+        assert_eq!(n.base(0, &[4.0], Some((&[1.0], &[1.0]))), 3.0);
+        assert_eq!(n.base(0, &[4.0], None), 0.0);
+        // Without history nothing of that: the plain model's statistics are unchanged.
+        let plain = Normalizer::fit(&d, 1e-12, false);
+        assert_eq!(plain.in_dim(), 2);
+        assert_eq!(plain.base(0, &[4.0], Some((&[1.0], &[1.0]))), 0.0);
+        assert!(n.validate(1, 1).is_ok() && plain.validate(1, 1).is_ok());
+        assert!(Normalizer { history: false, ..n }.validate(1, 1).is_err());
     }
 
     #[test]

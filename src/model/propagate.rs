@@ -88,6 +88,16 @@ impl std::str::FromStr for Propagation {
     }
 }
 
+/// The step before each row of a batch, `(s_{t-1} (n × obs), a_{t-1} (n × act))`, for a model
+/// with history; `None`: every row is at its episode's first step (the reset stands in).
+pub type BatchPrev<'a> = Option<(&'a [f64], &'a [f64])>;
+
+/// Row `r` of a [`BatchPrev`].
+#[inline]
+fn row_prev<'a>(prev: BatchPrev<'a>, r: usize, o: usize, a: usize) -> super::normalizer::Prev<'a> {
+    prev.map(|(s, ac)| (&s[r * o..(r + 1) * o], &ac[r * a..(r + 1) * a]))
+}
+
 /// Rows per block of the feature-major path: faer's f32 AVX-512 microkernel covers 96 rows, so
 /// whole blocks of 96 rows as the matmuls' `m` run it unmasked (~10% faster than rows as `n`).
 const BLK: usize = 96;
@@ -166,13 +176,14 @@ impl ChunkWork {
         }
     }
 
-    fn load_inputs(&mut self, model: &EnsembleModel, obs: &[f64], act: &[f64], n: usize) {
-        let (o, a) = (model.obs_dim, model.act_dim);
+    fn load_inputs(&mut self, model: &EnsembleModel, obs: &[f64], act: &[f64], prev: BatchPrev, n: usize) {
+        let (o, a, w) = (model.obs_dim, model.act_dim, model.net.arch.in_dim);
         for r in 0..n {
             model.norm.input(
                 &obs[r * o..(r + 1) * o],
                 &act[r * a..(r + 1) * a],
-                &mut self.x[r * (o + a)..(r + 1) * (o + a)],
+                row_prev(prev, r, o, a),
+                &mut self.x[r * w..(r + 1) * w],
             );
         }
     }
@@ -297,14 +308,15 @@ impl ChunkWork {
         mode: Propagation,
         obs: &[f64],
         act: &[f64],
+        prev: BatchPrev,
         next: &mut [f64],
         picks: &[u32],
         noise: &[f64],
     ) {
-        let o = model.obs_dim;
+        let (o, a) = (model.obs_dim, model.act_dim);
         let n = obs.len() / o;
         assert!(n <= self.cap);
-        self.load_inputs(model, obs, act, n);
+        self.load_inputs(model, obs, act, prev, n);
         let members = model.members();
         match mode {
             Propagation::Mean => {
@@ -318,7 +330,9 @@ impl ChunkWork {
                             acc += slot.out[r * o + j];
                         }
                         let mu = (acc + self.bias_sum[j]) * inv;
-                        next[r * o + j] = obs[r * o + j] + model.norm.delta(j, mu);
+                        let s = &obs[r * o..(r + 1) * o];
+                        let base = model.norm.base(j, s, row_prev(prev, r, o, a));
+                        next[r * o + j] = s[j] + base + model.norm.delta(j, mu);
                     }
                 }
             }
@@ -328,8 +342,10 @@ impl ChunkWork {
                 for r in 0..n {
                     let m = picks[r] as usize;
                     let row = &self.slots[m].out[r * out..][..out];
+                    let s = &obs[r * o..(r + 1) * o];
+                    let rp = row_prev(prev, r, o, a);
                     for j in 0..o {
-                        let mut d = model.norm.delta(j, row[j]);
+                        let mut d = model.norm.base(j, s, rp) + model.norm.delta(j, row[j]);
                         if mode == Propagation::Sample {
                             let sd = model.bounds.apply(row[o + j]).exp() as f64 * model.norm.out_std[j];
                             d += sd * noise[r * o + j];
@@ -342,12 +358,19 @@ impl ChunkWork {
     }
 
     /// Disagreement of `n` rows into `dst (n)`; see [`Propagator::disagreement`].
-    pub(crate) fn disagreement(&mut self, model: &EnsembleModel, obs: &[f64], act: &[f64], dst: &mut [f64]) {
+    pub(crate) fn disagreement(
+        &mut self,
+        model: &EnsembleModel,
+        obs: &[f64],
+        act: &[f64],
+        prev: BatchPrev,
+        dst: &mut [f64],
+    ) {
         let o = model.obs_dim;
         let n = obs.len() / o;
         assert!(n <= self.cap);
         let members = model.members();
-        self.load_inputs(model, obs, act, n);
+        self.load_inputs(model, obs, act, prev, n);
         self.members(model, n, false);
         let out = model.net.arch.out_dim;
         for (r, d) in dst[..n].iter_mut().enumerate() {
@@ -429,9 +452,20 @@ impl<'m> Propagator<'m> {
     /// If the slices do not hold the same `n <= batch` rows.
     #[track_caller]
     pub fn step(&mut self, obs: &[f64], act: &[f64], next: &mut [f64], rng: &mut Rng) {
+        self.step_after(obs, act, None, next, rng);
+    }
+
+    /// [`Propagator::step`] for rows whose previous step is `prev` (used by a model with
+    /// history; `None`: every row at its episode's first step).
+    ///
+    /// # Panics
+    /// If the slices do not hold the same `n <= batch` rows.
+    #[track_caller]
+    pub fn step_after(&mut self, obs: &[f64], act: &[f64], prev: BatchPrev, next: &mut [f64], rng: &mut Rng) {
         let (o, a) = (self.model.obs_dim, self.model.act_dim);
         let n = obs.len() / o;
         assert!(n <= self.batch && obs.len() == n * o && act.len() == n * a && next.len() == n * o);
+        assert!(prev.is_none_or(|(s, ac)| s.len() == n * o && ac.len() == n * a));
         let members = self.model.members() as u32;
         match self.mode {
             Propagation::Mean => {}
@@ -452,6 +486,7 @@ impl<'m> Propagator<'m> {
             self.mode,
             obs,
             act,
+            prev,
             next,
             &self.picks[..n],
             &self.noise[..if self.mode == Propagation::Sample {
@@ -466,12 +501,14 @@ impl<'m> Propagator<'m> {
     /// distinct members `p < q`, of `||mu_p - mu_q||^2 / obs_dim`, with `mu` the members'
     /// predicted means of the *normalised* state difference (so every state dimension weighs the
     /// same). Zero for a single member.
+    /// `prev` as in [`Propagator::step_after`].
     #[track_caller]
-    pub fn disagreement(&mut self, obs: &[f64], act: &[f64], dst: &mut [f64]) {
+    pub fn disagreement(&mut self, obs: &[f64], act: &[f64], prev: BatchPrev, dst: &mut [f64]) {
         let (o, a) = (self.model.obs_dim, self.model.act_dim);
         let n = obs.len() / o;
         assert!(n <= self.batch && obs.len() == n * o && act.len() == n * a && dst.len() == n);
-        self.work.disagreement(self.model, obs, act, dst);
+        assert!(prev.is_none_or(|(s, ac)| s.len() == n * o && ac.len() == n * a));
+        self.work.disagreement(self.model, obs, act, prev, dst);
     }
 }
 
@@ -498,6 +535,9 @@ pub struct RolloutSpec<'a> {
     /// Applied to every row's predicted observation after each step, before the controllers
     /// see it (`None`: the model's raw predictions).
     pub project: Option<Projection<'a>>,
+    /// The step before each start state, for a model with history (`None`: every rollout starts
+    /// at its episode's first step).
+    pub prev: BatchPrev<'a>,
 }
 
 impl<'a> RolloutSpec<'a> {
@@ -511,7 +551,13 @@ impl<'a> RolloutSpec<'a> {
             mode: Propagation::Mean,
             seed: 0,
             project: None,
+            prev: None,
         }
+    }
+
+    /// The same rollouts started after the steps `prev` (see [`RolloutSpec::prev`]).
+    pub fn with_prev(self, prev: BatchPrev<'a>) -> Self {
+        Self { prev, ..self }
     }
 
     /// The same rollouts in propagation `mode` with `seed`.
@@ -547,6 +593,7 @@ pub fn rollout(model: &EnsembleModel, spec: &RolloutSpec, final_obs: &mut [f64],
         mode,
         seed,
         project,
+        prev: start_prev,
     } = *spec;
     let (o, a, np) = (model.obs_dim, model.act_dim, ctrl.n_params());
     assert_eq!((ctrl.obs_dim, ctrl.act_dim), (o, a));
@@ -566,6 +613,16 @@ pub fn rollout(model: &EnsembleModel, spec: &RolloutSpec, final_obs: &mut [f64],
     let mut s = init.to_vec();
     let mut nx = vec![0.0; n * o];
     let mut act = vec![0.0; n * a];
+    let history = model.norm.history;
+    if let Some((ps, pa)) = start_prev {
+        assert!(ps.len() == n * o && pa.len() == n * a);
+    }
+    // The step before the current one (with history only): the start's, or the reset's stand-in.
+    let (mut ps, mut pa) = match (history, start_prev) {
+        (false, _) => (vec![], vec![]),
+        (true, Some((ps, pa))) => (ps.to_vec(), pa.to_vec()),
+        (true, None) => (s.clone(), vec![0.0; n * a]),
+    };
     if let Some(t) = traj.as_deref_mut() {
         for r in 0..n {
             t[r * tl..r * tl + o].copy_from_slice(&s[r * o..(r + 1) * o]);
@@ -593,7 +650,12 @@ pub fn rollout(model: &EnsembleModel, spec: &RolloutSpec, final_obs: &mut [f64],
                     }
                 }
             }
-            w.predict(model, mode, &s, &act, &mut nx, &picks, &noise);
+            let prev = history.then_some((&ps[..], &pa[..]));
+            w.predict(model, mode, &s, &act, prev, &mut nx, &picks, &noise);
+            if history {
+                ps.copy_from_slice(&s);
+                pa.copy_from_slice(&act);
+            }
             std::mem::swap(&mut s, &mut nx);
             if let Some(p) = project {
                 s.par_chunks_mut(o).with_min_len(64).for_each(p);

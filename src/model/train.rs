@@ -71,6 +71,10 @@ pub struct TrainConfig {
     /// Number format of the matmuls (`f32`, or `bf16` with f32 master weights and accumulation).
     #[serde(skip_serializing_if = "Precision::is_f32")]
     pub precision: Precision,
+    /// Feed the network the step before too, and predict the change of the state's change
+    /// ([`Normalizer`]'s history): off in the study.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub history: bool,
 }
 
 impl Default for TrainConfig {
@@ -96,6 +100,7 @@ impl Default for TrainConfig {
             retrain_until_negative_holdout: true,
             max_train_attempts: 10,
             precision: Precision::F32,
+            history: false,
         }
     }
 }
@@ -207,7 +212,7 @@ impl TrainConfig {
     pub fn arch(&self, obs_dim: usize, act_dim: usize) -> Arch {
         Arch {
             members: self.members,
-            in_dim: obs_dim + act_dim,
+            in_dim: (obs_dim + act_dim) * if self.history { 2 } else { 1 },
             hidden: self.hidden.clone(),
             out_dim: 2 * obs_dim,
         }
@@ -511,10 +516,11 @@ impl Stepper {
     }
 }
 
-/// Normalised rows of `data` in the order of `idx`.
-fn gather_rows(data: &Transitions, norm: &Normalizer, idx: &[usize]) -> Rows {
-    let (o, a) = (data.obs_dim, data.act_dim);
-    let mut x = vec![0.0f32; idx.len() * (o + a)];
+/// Normalised rows of `data` in the order of `idx`; `prev` is [`Transitions::previous_rows`]
+/// (used with history only).
+fn gather_rows(data: &Transitions, norm: &Normalizer, prev: &[Option<usize>], idx: &[usize]) -> Rows {
+    let (o, a, w) = (data.obs_dim, data.act_dim, norm.in_dim());
+    let mut x = vec![0.0f32; idx.len() * w];
     let mut y = vec![0.0f32; idx.len() * o];
     for (r, &i) in idx.iter().enumerate() {
         let (s, ac, sn) = (
@@ -522,8 +528,13 @@ fn gather_rows(data: &Transitions, norm: &Normalizer, idx: &[usize]) -> Rows {
             &data.act[i * a..(i + 1) * a],
             &data.next_obs[i * o..(i + 1) * o],
         );
-        norm.input(s, ac, &mut x[r * (o + a)..(r + 1) * (o + a)]);
-        norm.target(s, sn, &mut y[r * o..(r + 1) * o]);
+        let p = prev
+            .get(i)
+            .copied()
+            .flatten()
+            .map(|p| (&data.obs[p * o..(p + 1) * o], &data.act[p * a..(p + 1) * a]));
+        norm.input(s, ac, p, &mut x[r * w..(r + 1) * w]);
+        norm.target(s, sn, p, &mut y[r * o..(r + 1) * o]);
     }
     Rows { x, y, n: idx.len() }
 }
@@ -560,13 +571,14 @@ pub fn train(
     cfg.check_memory(o, a, n_all)?;
     let arch = cfg.arch(o, a);
     let bounds = cfg.bounds();
-    let norm = Normalizer::fit(data, cfg.std_floor);
+    let norm = Normalizer::fit(data, cfg.std_floor, cfg.history);
     norm.check_finite()?;
+    let prev = if cfg.history { data.previous_rows() } else { vec![] };
 
     let mut perm: Vec<usize> = (0..n_all).collect();
     perm.shuffle(&mut rng(derive_seed(seed, 2)));
-    let train_rows = gather_rows(data, &norm, &perm[..n_train]);
-    let hold_rows = gather_rows(data, &norm, &perm[n_train..]);
+    let train_rows = gather_rows(data, &norm, &prev, &perm[..n_train]);
+    let hold_rows = gather_rows(data, &norm, &prev, &perm[n_train..]);
     if let Some(m) = init
         && m.net.arch != arch
     {

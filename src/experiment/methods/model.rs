@@ -96,7 +96,7 @@ pub(crate) fn bootstrap(
     core.spend(&tr, -1);
     progress.gathered(&tr);
     let mut data = Transitions::new(ctx.env.obs_dim(), ctx.env.act_dim());
-    data.extend_with(&tr, c.loop_.drop_refused_end);
+    data.extend_with(&tr, c.loop_.end_drop());
     let (model, info, curve) = train_model(ctx.cfg, ctx.env, &data, 0, None, progress)?;
     Ok((tr, data, model, info, curve))
 }
@@ -317,7 +317,7 @@ impl Method for ModelMethod {
         let all: Vec<usize> = (0..real.n).collect();
         append_rows(&mut self.real, &real, &all);
         self.real_iteration.extend(std::iter::repeat_n(k as u64, real.n));
-        self.data.extend_with(&real, c.loop_.drop_refused_end);
+        self.data.extend_with(&real, c.loop_.end_drop());
         let mut cov = CoverageGrid::new(env.bd_bounds(), grid_cells);
         cov.insert(&self.real.bd);
         let mut mcov = CoverageGrid::new(env.bd_bounds(), grid_cells);

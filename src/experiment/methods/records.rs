@@ -104,14 +104,23 @@ pub(crate) fn mean_disagreement(model: &EnsembleModel, tr: &Trajectories) -> (f6
         return (0.0, vec![0.0; tr.n]);
     }
     let (o, a) = (tr.obs_dim, tr.act_dim);
-    let mut obs = vec![];
-    let mut act = vec![];
+    let history = model.norm.history;
+    let (mut obs, mut act, mut ps, mut pa) = (vec![], vec![], vec![], vec![]);
     for i in 0..tr.n {
         let s = tr.states_of(i);
         let ac = tr.actions_of(i);
         for t in 0..tr.lengths[i] {
             obs.extend_from_slice(&s[t * o..(t + 1) * o]);
             act.extend_from_slice(&ac[t * a..(t + 1) * a]);
+            if history {
+                let p = t.saturating_sub(1);
+                ps.extend_from_slice(&s[p * o..(p + 1) * o]);
+                if t == 0 {
+                    pa.extend(std::iter::repeat_n(0.0, a));
+                } else {
+                    pa.extend_from_slice(&ac[p * a..(p + 1) * a]);
+                }
+            }
         }
     }
     let n = obs.len() / o;
@@ -120,7 +129,7 @@ pub(crate) fn mean_disagreement(model: &EnsembleModel, tr: &Trajectories) -> (f6
     }
     let mut prop = Propagator::new(model, n, crate::model::Propagation::Mean);
     let mut d = vec![0.0; n];
-    prop.disagreement(&obs, &act, &mut d);
+    prop.disagreement(&obs, &act, history.then_some((&ps[..], &pa[..])), &mut d);
     let mut each = Vec::with_capacity(tr.n);
     let mut at = 0;
     for &len in &tr.lengths {
