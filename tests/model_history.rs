@@ -37,7 +37,12 @@ fn episodes(n: usize, len: usize, seed: u64) -> Transitions {
 }
 
 fn train(data: &Transitions, history: bool) -> EnsembleModel {
+    train_with(data, history, false)
+}
+
+fn train_with(data: &Transitions, history: bool, linear: bool) -> EnsembleModel {
     let cfg = TrainConfig {
+        linear,
         members: 2,
         hidden: vec![32, 32],
         batch_size: 128,
@@ -83,8 +88,20 @@ fn history_predicts_what_positions_alone_cannot() {
     // The plain model cannot know the speed; the history model can (second difference = a dt²).
     assert!(eh < 0.2 * ep, "one-step error: history {eh:.2e}, plain {ep:.2e}");
 
-    // The model file keeps the history, and a loaded model predicts the same bits.
+    // A linear part gets the second difference (a dt², linear in the action) exactly; the
+    // network is left with round-off.
+    let lin = train_with(&data, true, true);
+    assert!(lin.norm.linear.is_some());
+    let el = one_step_error(&lin, &test);
+    assert!(el < 0.05 * eh, "one-step error: linear part {el:.2e}, history {eh:.2e}");
     let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("l.mbns");
+    lin.save(&path).unwrap();
+    let back = EnsembleModel::load(&path).unwrap();
+    assert_eq!(back.norm.linear, lin.norm.linear);
+    assert_eq!(one_step_error(&back, &test).to_bits(), el.to_bits());
+
+    // The model file keeps the history, and a loaded model predicts the same bits.
     let path = dir.path().join("h.mbns");
     hist.save(&path).unwrap();
     let back = EnsembleModel::load(&path).unwrap();

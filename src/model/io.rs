@@ -133,6 +133,11 @@ pub fn from_bytes(bytes: &[u8]) -> std::result::Result<EnsembleModel, String> {
     if h.config.history != h.normalizer.history {
         return Err("header: the configuration's history and the normaliser's disagree".into());
     }
+    if let Some(l) = &h.normalizer.linear
+        && (l.w.len() != (a.in_dim + 1) * h.obs_dim || !l.w.iter().all(|v| v.is_finite()))
+    {
+        return Err("header: the normaliser's linear part needs (in_dim + 1) × obs_dim finite values".into());
+    }
     if a.members == 0 || a.hidden.is_empty() || a.hidden.contains(&0) {
         return Err("header architecture needs members > 0 and non-empty hidden layers".into());
     }

@@ -8,6 +8,11 @@
 //! system's second difference is what its actions set. At an episode's first step the reset
 //! observation stands in for the missing one (`s_{-1} = s_0`, `a_{-1} = 0`), in training, search
 //! and prediction errors alike.
+//!
+//! With a linear part (`model.linear`), the target is measured from a least-squares linear map of
+//! the normalised input, fitted in closed form on all the data: the network learns what the
+//! linear map misses. A second-order system's second differences are linear in its actions, so
+//! the map gets them exactly and extrapolates beyond the data as a network cannot.
 
 use serde::{Deserialize, Serialize};
 
@@ -25,6 +30,64 @@ pub struct Normalizer {
     /// Inputs and targets with history (see the module documentation).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub history: bool,
+    /// The linear part the target is measured from, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub linear: Option<Linear>,
+}
+
+/// A linear map from the normalised network input `x` to the (physical) target:
+/// `y_j = sum_i x_i w[i][j] + w[in_dim][j]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Linear {
+    /// `(in_dim + 1) × obs_dim`, row-major; the last row is the intercept.
+    pub w: Vec<f64>,
+}
+
+/// With a linear part, the network's target is scaled by at least this share of the spread of
+/// what the linear part was fitted to: where the map explains (nearly) everything, the
+/// network learns a small residual instead of round-off blown up to unit variance (which it
+/// cannot predict, and whose holdout loss would stay >= 0).
+const LINEAR_STD_SHARE: f64 = 1e-3;
+
+/// Ridge of the linear part's least squares, relative to the number of rows (each normalised
+/// input column has unit variance, so this is 1e-6 of the diagonal): keeps constant columns and
+/// collinear ones solvable without moving a well-posed fit.
+const RIDGE: f64 = 1e-6;
+
+impl Linear {
+    /// Least squares of `y (n × o)` on `[x, 1]` (`x: n × w`, f32 as the network sees it).
+    fn fit(x: &[f32], y: &[f64], n: usize, w: usize, o: usize) -> Option<Self> {
+        use faer::linalg::solvers::Solve;
+        let k = w + 1;
+        let xm = faer::Mat::<f64>::from_fn(n, k, |r, i| if i < w { x[r * w + i] as f64 } else { 1.0 });
+        let ym = faer::Mat::<f64>::from_fn(n, o, |r, j| y[r * o + j]);
+        let mut g = faer::Mat::<f64>::zeros(k, k);
+        let mut b = faer::Mat::<f64>::zeros(k, o);
+        faer::linalg::matmul::matmul(g.as_mut(), faer::Accum::Replace, xm.transpose(), xm.as_ref(), 1.0, faer::Par::Seq);
+        faer::linalg::matmul::matmul(b.as_mut(), faer::Accum::Replace, xm.transpose(), ym.as_ref(), 1.0, faer::Par::Seq);
+        for i in 0..w {
+            g[(i, i)] += RIDGE * n as f64;
+        }
+        let sol = g.llt(faer::Side::Lower).ok()?.solve(&b);
+        let w: Vec<f64> = (0..k).flat_map(|i| (0..o).map(move |j| (i, j))).map(|(i, j)| sol[(i, j)]).collect();
+        w.iter().all(|v| v.is_finite()).then_some(Self { w })
+    }
+
+    /// Adds the map of `x` to `dst (obs)`.
+    #[inline]
+    fn add(&self, x: &[f32], dst: &mut [f64]) {
+        let o = dst.len();
+        for (i, &xi) in x.iter().enumerate() {
+            let xi = xi as f64;
+            for (d, &w) in dst.iter_mut().zip(&self.w[i * o..(i + 1) * o]) {
+                *d += xi * w;
+            }
+        }
+        for (d, &w) in dst.iter_mut().zip(&self.w[x.len() * o..]) {
+            *d += w;
+        }
+    }
 }
 
 /// The step before a row: its observation `s_{t-1}` and action `a_{t-1}`. `None` where there is
@@ -48,8 +111,8 @@ fn column_stats(n: usize, dim: usize, floor: f64, get: impl Fn(usize, usize) -> 
 
 impl Normalizer {
     /// Fits the statistics on every transition of `data` (which must be finite and non-empty),
-    /// with history or without.
-    pub fn fit(data: &Transitions, std_floor: f64, history: bool) -> Self {
+    /// with history or without, with a linear part or without.
+    pub fn fit(data: &Transitions, std_floor: f64, history: bool, linear: bool) -> Self {
         let (o, a, n) = (data.obs_dim, data.act_dim, data.len());
         let prev = if history { data.previous_rows() } else { vec![] };
         // s_{t-1}[j] of row i (s_t where an episode starts), a_{t-1}[j] (0 there).
@@ -67,21 +130,55 @@ impl Normalizer {
                 pa(i, j - 2 * o - a)
             }
         });
-        let (out_mean, out_std) = column_stats(n, o, std_floor, |i, j| {
-            let d = data.next_obs[i * o + j] - data.obs[i * o + j];
-            if history {
-                d - (data.obs[i * o + j] - ps(i, j))
-            } else {
-                d
-            }
-        });
-        Self {
+        // The target before the linear part: s' - s, less the last change with history.
+        let y: Vec<f64> = (0..n * o)
+            .map(|k| {
+                let (i, j) = (k / o, k % o);
+                let d = data.next_obs[k] - data.obs[k];
+                if history { d - (data.obs[k] - ps(i, j)) } else { d }
+            })
+            .collect();
+        let mut norm = Self {
             in_mean,
             in_std,
-            out_mean,
-            out_std,
+            out_mean: vec![0.0; o],
+            out_std: vec![1.0; o],
             history,
+            linear: None,
+        };
+        let (_, raw_std) = column_stats(n, o, std_floor, |i, j| y[i * o + j]);
+        let mut resid = y;
+        if linear {
+            let mut x = vec![0.0f32; n * width];
+            let mut pre = vec![0.0; o];
+            for i in 0..n {
+                let p = prev
+                    .get(i)
+                    .copied()
+                    .flatten()
+                    .map(|p| (&data.obs[p * o..(p + 1) * o], &data.act[p * a..(p + 1) * a]));
+                norm.input(&data.obs[i * o..(i + 1) * o], &data.act[i * a..(i + 1) * a], p, &mut x[i * width..(i + 1) * width]);
+            }
+            norm.linear = Linear::fit(&x, &resid, n, width, o);
+            if let Some(l) = &norm.linear {
+                for i in 0..n {
+                    pre.fill(0.0);
+                    l.add(&x[i * width..(i + 1) * width], &mut pre);
+                    for (r, p) in resid[i * o..(i + 1) * o].iter_mut().zip(&pre) {
+                        *r -= p;
+                    }
+                }
+            }
         }
+        let (out_mean, mut out_std) = column_stats(n, o, std_floor, |i, j| resid[i * o + j]);
+        if norm.linear.is_some() {
+            for (s, r) in out_std.iter_mut().zip(&raw_std) {
+                *s = s.max(LINEAR_STD_SHARE * r);
+            }
+        }
+        norm.out_mean = out_mean;
+        norm.out_std = out_std;
+        norm
     }
 
     /// Input width of the network: `obs + act`, twice that with history.
@@ -177,23 +274,31 @@ impl Normalizer {
         }
     }
 
-    /// Writes the normalised target of `(obs, next_obs)` into `dst (obs_dim)`; `prev` as in
-    /// [`Normalizer::input`].
+    /// Writes the normalised target of `(obs, next_obs)` into `dst (obs_dim)`, measured from
+    /// `base` ([`Normalizer::base_into`] of the row).
     #[inline]
-    pub fn target(&self, obs: &[f64], next: &[f64], prev: Prev, dst: &mut [f32]) {
+    pub fn target(&self, obs: &[f64], next: &[f64], base: &[f64], dst: &mut [f32]) {
         for j in 0..dst.len() {
-            let y = next[j] - obs[j] - self.base(j, obs, prev);
+            let y = next[j] - obs[j] - base[j];
             dst[j] = ((y - self.out_mean[j]) / self.out_std[j]) as f32;
         }
     }
 
-    /// What the target is measured from, for dimension `j`: 0, or with history the last change
-    /// `s_t - s_{t-1}` (0 at the reset).
+    /// What the target is measured from, per dimension, into `dst (obs)`: 0; with history the
+    /// last change `s_t - s_{t-1}` (0 at the reset); plus the linear part of `x` (the row's
+    /// normalised input) if there is one.
     #[inline]
-    pub fn base(&self, j: usize, obs: &[f64], prev: Prev) -> f64 {
+    pub fn base_into(&self, obs: &[f64], prev: Prev, x: &[f32], dst: &mut [f64]) {
         match prev {
-            Some((ps, _)) if self.history => obs[j] - ps[j],
-            _ => 0.0,
+            Some((ps, _)) if self.history => {
+                for ((d, &s), &p) in dst.iter_mut().zip(obs).zip(ps) {
+                    *d = s - p;
+                }
+            }
+            _ => dst.fill(0.0),
+        }
+        if let Some(l) = &self.linear {
+            l.add(x, dst);
         }
     }
 
@@ -262,7 +367,7 @@ mod tests {
 
     #[test]
     fn z_scores_with_sample_std_and_floor() {
-        let n = Normalizer::fit(&data(), 1e-12, false);
+        let n = Normalizer::fit(&data(), 1e-12, false, false);
         assert_eq!(n.in_mean, vec![2.0, 3.0, -2.0]);
         let s = (10.0f64 / 4.0).sqrt();
         assert!((n.in_std[0] - s).abs() < 1e-12);
@@ -298,7 +403,7 @@ mod tests {
             d.previous_rows(),
             vec![None, Some(0), Some(1), Some(2), None, Some(4), Some(5), Some(6)]
         );
-        let n = Normalizer::fit(&d, 1e-12, true);
+        let n = Normalizer::fit(&d, 1e-12, true, false);
         assert_eq!(n.in_dim(), 4);
         // Targets (x_{t+1} - x_t) - (x_t - x_{t-1}), the reset standing in at t = 0:
         // episode 0: 1, 2, 2, 2; episode 1: 3, 0, 0, 0.
@@ -313,17 +418,52 @@ mod tests {
         // No step before: the reset stands in (no change, no action).
         n.input(&[4.0], &[2.0], None, &mut x);
         assert_eq!(x[2..], [z(2, 0.0), z(3, 0.0)]);
-        let mut y = [0.0f32];
-        n.target(&[4.0], &[9.0], Some((&[1.0], &[1.0])), &mut y);
+        let (mut y, mut base) = ([0.0f32], [0.0]);
+        n.base_into(&[4.0], Some((&[1.0], &[1.0])), &x, &mut base);
+        assert_eq!(base[0], 3.0);
+        n.target(&[4.0], &[9.0], &base, &mut y);
         assert_eq!(y[0], ((2.0 - n.out_mean[0]) / n.out_std[0]) as f32);
-        assert_eq!(n.base(0, &[4.0], Some((&[1.0], &[1.0]))), 3.0);
-        assert_eq!(n.base(0, &[4.0], None), 0.0);
+        n.base_into(&[4.0], None, &x, &mut base);
+        assert_eq!(base[0], 0.0);
         // Without history nothing of that: the plain model's statistics are unchanged.
-        let plain = Normalizer::fit(&d, 1e-12, false);
+        let plain = Normalizer::fit(&d, 1e-12, false, false);
         assert_eq!(plain.in_dim(), 2);
-        assert_eq!(plain.base(0, &[4.0], Some((&[1.0], &[1.0]))), 0.0);
+        plain.base_into(&[4.0], Some((&[1.0], &[1.0])), &x[..2], &mut base);
+        assert_eq!(base[0], 0.0);
         assert!(n.validate(1, 1).is_ok() && plain.validate(1, 1).is_ok());
         assert!(Normalizer { history: false, ..n }.validate(1, 1).is_err());
+    }
+
+    #[test]
+    fn the_linear_part_fits_a_linear_system_exactly_and_the_rest_is_left_to_the_network() {
+        // s' - s = 0.3 s0 - 0.2 a + 0.05, s1' - s1 = 2 a (exactly linear).
+        let mut d = Transitions::new(2, 1);
+        for k in 0..50 {
+            let (s0, s1, a) = ((k as f64 * 0.37).sin(), (k as f64 * 0.11).cos(), (k as f64 * 0.73).sin());
+            d.obs.extend([s0, s1]);
+            d.act.push(a);
+            d.next_obs.extend([s0 + 0.3 * s0 - 0.2 * a + 0.05, s1 + 2.0 * a]);
+            d.episode.push(k as u64);
+        }
+        let n = Normalizer::fit(&d, 1e-12, false, true);
+        let l = n.linear.as_ref().expect("a linear part");
+        assert_eq!(l.w.len(), (3 + 1) * 2);
+        // Residuals are round-off: the target's scale is the floor, a thousandth of the spread
+        // the linear part was fitted to.
+        let raw = Normalizer::fit(&d, 1e-12, false, false);
+        for (s, r) in n.out_std.iter().zip(&raw.out_std) {
+            assert!((s / r - 1e-3).abs() < 1e-9, "{s} vs {r}");
+        }
+        let (mut x, mut base) = ([0.0f32; 3], [0.0; 2]);
+        n.input(&[0.5, -0.5], &[0.25], None, &mut x);
+        n.base_into(&[0.5, -0.5], None, &x, &mut base);
+        assert!((base[0] - (0.15 - 0.05 + 0.05)).abs() < 1e-5, "{base:?}");
+        assert!((base[1] - 0.5).abs() < 1e-5, "{base:?}");
+        // The model file's header carries it (serde), and without it nothing changes.
+        let back: Normalizer = serde_json::from_str(&serde_json::to_string(&n).unwrap()).unwrap();
+        assert_eq!(back, n);
+        let plain = Normalizer::fit(&d, 1e-12, false, false);
+        assert!(plain.linear.is_none() && !serde_json::to_string(&plain).unwrap().contains("linear"));
     }
 
     #[test]

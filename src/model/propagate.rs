@@ -118,6 +118,8 @@ struct MemberSlot {
 pub(crate) struct ChunkWork {
     cap: usize,
     x: Vec<f32>,
+    /// `cap × obs`: what each row's prediction is measured from ([`Normalizer::base_into`]).
+    base: Vec<f64>,
     /// Every member's parameters with each weight matrix transposed (`fan_out × fan_in`
     /// row-major, i.e. column-major `W`), for the feature-major path.
     wt: Vec<Vec<f32>>,
@@ -162,6 +164,7 @@ impl ChunkWork {
         Self {
             cap,
             x: vec![0.0; cap * arch.in_dim],
+            base: vec![0.0; cap * model.obs_dim],
             wt,
             slots: (0..arch.members)
                 .map(|_| MemberSlot {
@@ -179,12 +182,9 @@ impl ChunkWork {
     fn load_inputs(&mut self, model: &EnsembleModel, obs: &[f64], act: &[f64], prev: BatchPrev, n: usize) {
         let (o, a, w) = (model.obs_dim, model.act_dim, model.net.arch.in_dim);
         for r in 0..n {
-            model.norm.input(
-                &obs[r * o..(r + 1) * o],
-                &act[r * a..(r + 1) * a],
-                row_prev(prev, r, o, a),
-                &mut self.x[r * w..(r + 1) * w],
-            );
+            let (s, p, x) = (&obs[r * o..(r + 1) * o], row_prev(prev, r, o, a), &mut self.x[r * w..(r + 1) * w]);
+            model.norm.input(s, &act[r * a..(r + 1) * a], p, x);
+            model.norm.base_into(s, p, x, &mut self.base[r * o..(r + 1) * o]);
         }
     }
 
@@ -313,7 +313,7 @@ impl ChunkWork {
         picks: &[u32],
         noise: &[f64],
     ) {
-        let (o, a) = (model.obs_dim, model.act_dim);
+        let o = model.obs_dim;
         let n = obs.len() / o;
         assert!(n <= self.cap);
         self.load_inputs(model, obs, act, prev, n);
@@ -330,9 +330,7 @@ impl ChunkWork {
                             acc += slot.out[r * o + j];
                         }
                         let mu = (acc + self.bias_sum[j]) * inv;
-                        let s = &obs[r * o..(r + 1) * o];
-                        let base = model.norm.base(j, s, row_prev(prev, r, o, a));
-                        next[r * o + j] = s[j] + base + model.norm.delta(j, mu);
+                        next[r * o + j] = obs[r * o + j] + self.base[r * o + j] + model.norm.delta(j, mu);
                     }
                 }
             }
@@ -342,10 +340,8 @@ impl ChunkWork {
                 for r in 0..n {
                     let m = picks[r] as usize;
                     let row = &self.slots[m].out[r * out..][..out];
-                    let s = &obs[r * o..(r + 1) * o];
-                    let rp = row_prev(prev, r, o, a);
                     for j in 0..o {
-                        let mut d = model.norm.base(j, s, rp) + model.norm.delta(j, row[j]);
+                        let mut d = self.base[r * o + j] + model.norm.delta(j, row[j]);
                         if mode == Propagation::Sample {
                             let sd = model.bounds.apply(row[o + j]).exp() as f64 * model.norm.out_std[j];
                             d += sd * noise[r * o + j];

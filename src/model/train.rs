@@ -75,6 +75,10 @@ pub struct TrainConfig {
     /// ([`Normalizer`]'s history): off in the study.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub history: bool,
+    /// Measure the network's target from a least-squares linear map of its input, fitted in
+    /// closed form on all the data ([`Normalizer`]'s linear part): off in the study.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub linear: bool,
 }
 
 impl Default for TrainConfig {
@@ -101,6 +105,7 @@ impl Default for TrainConfig {
             max_train_attempts: 10,
             precision: Precision::F32,
             history: false,
+            linear: false,
         }
     }
 }
@@ -522,6 +527,7 @@ fn gather_rows(data: &Transitions, norm: &Normalizer, prev: &[Option<usize>], id
     let (o, a, w) = (data.obs_dim, data.act_dim, norm.in_dim());
     let mut x = vec![0.0f32; idx.len() * w];
     let mut y = vec![0.0f32; idx.len() * o];
+    let mut base = vec![0.0; o];
     for (r, &i) in idx.iter().enumerate() {
         let (s, ac, sn) = (
             &data.obs[i * o..(i + 1) * o],
@@ -533,8 +539,10 @@ fn gather_rows(data: &Transitions, norm: &Normalizer, prev: &[Option<usize>], id
             .copied()
             .flatten()
             .map(|p| (&data.obs[p * o..(p + 1) * o], &data.act[p * a..(p + 1) * a]));
-        norm.input(s, ac, p, &mut x[r * w..(r + 1) * w]);
-        norm.target(s, sn, p, &mut y[r * o..(r + 1) * o]);
+        let xr = &mut x[r * w..(r + 1) * w];
+        norm.input(s, ac, p, xr);
+        norm.base_into(s, p, xr, &mut base);
+        norm.target(s, sn, &base, &mut y[r * o..(r + 1) * o]);
     }
     Rows { x, y, n: idx.len() }
 }
@@ -571,7 +579,7 @@ pub fn train(
     cfg.check_memory(o, a, n_all)?;
     let arch = cfg.arch(o, a);
     let bounds = cfg.bounds();
-    let norm = Normalizer::fit(data, cfg.std_floor, cfg.history);
+    let norm = Normalizer::fit(data, cfg.std_floor, cfg.history, cfg.linear);
     norm.check_finite()?;
     let prev = if cfg.history { data.previous_rows() } else { vec![] };
 

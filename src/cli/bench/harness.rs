@@ -130,6 +130,7 @@ pub fn random_model(obs_dim: usize, act_dim: usize, cfg: &TrainConfig) -> Ensemb
             out_mean: vec![0.0; obs_dim],
             out_std: vec![0.01; obs_dim],
             history: false,
+            linear: None,
         },
         bounds: cfg.bounds(),
         config: cfg.clone(),
