@@ -85,8 +85,18 @@ impl ClosedLoop for PerHorizon<'_> {
     fn act_dim(&self) -> usize {
         self.0.act_dim()
     }
-    fn rollout(&self, params: &[f64], init: &[f64], steps: usize, traj: &mut [f64]) {
-        self.0.rollout(params, init, steps, traj)
+    fn rollout(
+        &self,
+        params: &[f64],
+        init: &[f64],
+        prev: mbns::model::BatchPrev,
+        steps: usize,
+        traj: &mut [f64],
+    ) {
+        self.0.rollout(params, init, prev, steps, traj)
+    }
+    fn uses_history(&self) -> bool {
+        self.0.uses_history()
     }
 }
 
