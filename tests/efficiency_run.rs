@@ -1,6 +1,6 @@
 //! The efficiency options of `mbns run` (`loop.search = "imagine"`, the `greedy` and
 //! `empty-cells` transfer rules, `loop.anchor`, `loop.drop_refused_end`, `loop.drop_early_end`,
-//! `model.history`): the same bits on 1 and 2 threads, the same results after SIGKILL and resume,
+//! `model.history`, `model.linear`): the same bits on 1 and 2 threads, the same results after SIGKILL and resume,
 //! and `mbns ratio` against a baseline run.
 
 use std::path::Path;
@@ -77,7 +77,7 @@ fn efficiency_options_are_thread_independent_and_resume_bit_identically() {
         (
             "history",
             "transfer = \"greedy\"\ndrop_early_end = true\n",
-            "history = true\n",
+            "history = true\nlinear = true\n",
         ),
     ] {
         let early = name == "history";
@@ -127,7 +127,7 @@ fn efficiency_options_are_thread_independent_and_resume_bit_identically() {
         if early {
             // The model reads the step before: its header says so, and its input is twice as wide.
             let m = mbns::model::EnsembleModel::load(one.join("model.mbns")).unwrap();
-            assert!(m.config.history && m.norm.history);
+            assert!(m.config.history && m.norm.history && m.norm.linear.is_some());
             assert_eq!(m.net.arch.in_dim, 2 * (m.obs_dim + m.act_dim));
         }
 
