@@ -69,9 +69,8 @@ fn pair(lo: f32, hi: f32) -> u32 {
 }
 
 simd_fn! {
-/// A panel `(rp × cp)` of `src (rows × cols, row stride ld)` in bf16, zero-padded: the `A`
-/// operand of `src @ B`.
-pub fn pack_a(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16], rp: usize, cp: usize) {
+/// [`pack_a`] in plain loops.
+pub fn pack_a_portable(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16], rp: usize, cp: usize) {
     assert!(rows <= rp && cols <= cp && rp.is_multiple_of(16) && cp.is_multiple_of(32));
     assert!(dst.len() >= rp * cp && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
     let kt = cp / 32;
@@ -92,9 +91,8 @@ pub fn pack_a(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16],
 }
 
 simd_fn! {
-/// B panel `(rp × cp)` of `src (rows × cols, row stride ld)` in bf16 pairs, zero-padded: the
-/// `B` operand of `A @ src`.
-pub fn pack_b(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32], rp: usize, cp: usize) {
+/// [`pack_b`] in plain loops.
+pub fn pack_b_portable(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32], rp: usize, cp: usize) {
     assert!(rows <= rp && cols <= cp && rp.is_multiple_of(32) && cp.is_multiple_of(16));
     assert!(dst.len() >= rp / 2 * cp && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
     let kt = rp / 32;
@@ -135,9 +133,8 @@ fn transpose16(t: &[u32; 256], dst: &mut [u32]) {
 }
 
 simd_fn! {
-/// A panel `(cp × rp)` of `srcᵀ` for `src (rows × cols, row stride ld)`, zero-padded: the `A`
-/// operand of `srcᵀ @ B` (`m = cp`, `k = rp`).
-pub fn pack_a_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16], rp: usize, cp: usize) {
+/// [`pack_a_t`] in plain loops.
+pub fn pack_a_t_portable(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16], rp: usize, cp: usize) {
     assert!(rows <= rp && cols <= cp && rp.is_multiple_of(32) && cp.is_multiple_of(16));
     assert!(dst.len() >= rp * cp && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
     let dst = as_words_mut(dst);
@@ -174,9 +171,8 @@ pub fn pack_a_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16
 }
 
 simd_fn! {
-/// B panel `(cp × rp)` of `srcᵀ` for `src (rows × cols, row stride ld)`, zero-padded: the `B`
-/// operand of `A @ srcᵀ` (`k = cp`, `n = rp`).
-pub fn pack_b_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32], rp: usize, cp: usize) {
+/// [`pack_b_t`] in plain loops.
+pub fn pack_b_t_portable(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32], rp: usize, cp: usize) {
     assert!(rows <= rp && cols <= cp && rp.is_multiple_of(16) && cp.is_multiple_of(32));
     assert!(dst.len() >= rp * cp / 2 && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
     let kt = cp / 32;
@@ -210,6 +206,78 @@ pub fn pack_b_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32
         }
     }
 }
+}
+
+/// Whether the explicit AVX-512 packers run (the portable ones otherwise; see
+/// `pack_avx512`). Tests force either to compare them.
+#[cfg(target_arch = "x86_64")]
+fn packers_avx512() -> bool {
+    use std::sync::atomic::Ordering;
+    match PACK_FORCED.load(Ordering::Relaxed) {
+        1 => false,
+        _ => super::pack_avx512::available(),
+    }
+}
+
+/// 0: the best packers for this CPU; 1: the portable ones (see [`force_portable_packers`]).
+static PACK_FORCED: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+
+/// Makes the packers run their portable loops (`true`) or the best for this CPU (`false`).
+#[doc(hidden)]
+pub fn force_portable_packers(on: bool) {
+    PACK_FORCED.store(u8::from(on), std::sync::atomic::Ordering::SeqCst);
+}
+
+/// A panel `(rp × cp)` of `src (rows × cols, row stride ld)` in bf16, zero-padded: the `A`
+/// operand of `src @ B`.
+pub fn pack_a(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16], rp: usize, cp: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if packers_avx512() && (dst.as_ptr() as usize).is_multiple_of(4) {
+        assert!(rows <= rp && cols <= cp && rp.is_multiple_of(16) && cp.is_multiple_of(32));
+        assert!(dst.len() >= rp * cp && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
+        // SAFETY: AVX-512F/BW detected; the asserts are the packer's bounds.
+        return unsafe { super::pack_avx512::pack_a(src, rows, cols, ld, as_words_mut(dst), rp, cp) };
+    }
+    pack_a_portable(src, rows, cols, ld, dst, rp, cp)
+}
+
+/// B panel `(rp × cp)` of `src (rows × cols, row stride ld)` in bf16 pairs, zero-padded: the
+/// `B` operand of `A @ src`.
+pub fn pack_b(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32], rp: usize, cp: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if packers_avx512() {
+        assert!(rows <= rp && cols <= cp && rp.is_multiple_of(32) && cp.is_multiple_of(16));
+        assert!(dst.len() >= rp / 2 * cp && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
+        // SAFETY: as in `pack_a`.
+        return unsafe { super::pack_avx512::pack_b(src, rows, cols, ld, dst, rp, cp) };
+    }
+    pack_b_portable(src, rows, cols, ld, dst, rp, cp)
+}
+
+/// A panel `(cp × rp)` of `srcᵀ` for `src (rows × cols, row stride ld)`, zero-padded: the `A`
+/// operand of `srcᵀ @ B` (`m = cp`, `k = rp`).
+pub fn pack_a_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u16], rp: usize, cp: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if packers_avx512() {
+        assert!(rows <= rp && cols <= cp && rp.is_multiple_of(32) && cp.is_multiple_of(16));
+        assert!(dst.len() >= rp * cp && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
+        // SAFETY: as in `pack_a`.
+        return unsafe { super::pack_avx512::pack_a_t(src, rows, cols, ld, as_words_mut(dst), rp, cp) };
+    }
+    pack_a_t_portable(src, rows, cols, ld, dst, rp, cp)
+}
+
+/// B panel `(cp × rp)` of `srcᵀ` for `src (rows × cols, row stride ld)`, zero-padded: the `B`
+/// operand of `A @ srcᵀ` (`k = cp`, `n = rp`).
+pub fn pack_b_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32], rp: usize, cp: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if packers_avx512() {
+        assert!(rows <= rp && cols <= cp && rp.is_multiple_of(16) && cp.is_multiple_of(32));
+        assert!(dst.len() >= rp * cp / 2 && (rows == 0 || src.len() >= (rows - 1) * ld + cols));
+        // SAFETY: as in `pack_a`.
+        return unsafe { super::pack_avx512::pack_b_t(src, rows, cols, ld, dst, rp, cp) };
+    }
+    pack_b_t_portable(src, rows, cols, ld, dst, rp, cp)
 }
 
 /// The bf16 halves of pair words, low half first (`u16` alignment divides `u32`'s).
@@ -611,6 +679,49 @@ mod tests {
     }
 
     /// Every packer puts each element where the panel index says, and zeros elsewhere.
+    /// The packers this CPU runs equal the portable loops bit for bit, on edges, NaNs,
+    /// infinities, subnormals and ties included.
+    #[test]
+    fn packers_match_the_portable_loops() {
+        let mut rng = crate::rng::rng(9);
+        let special = [
+            f32::NAN,
+            -f32::NAN,
+            f32::INFINITY,
+            -0.0,
+            1e-40,
+            -3e-39,
+            f32::from_bits(0x3f80_8000),
+        ];
+        for (rows, cols) in [(1, 1), (16, 32), (45, 70), (33, 17), (64, 500), (512, 44)] {
+            let ld = cols + 3;
+            let mut src = random(&mut rng, rows * ld);
+            for (i, v) in special.iter().enumerate() {
+                let n = src.len();
+                src[(i * 37) % n] = *v;
+            }
+            let (rp, cp) = (pad(rows), pad(cols));
+            let run = |portable: bool| {
+                force_portable_packers(portable);
+                let mut a = vec![7u32; rp * cp / 2];
+                pack_a(&src, rows, cols, ld, as_u16_mut(&mut a), rp, cp);
+                let mut b = vec![7u32; rp / 2 * cp];
+                pack_b(&src, rows, cols, ld, &mut b, rp, cp);
+                let mut at = vec![7u32; rp * cp / 2];
+                pack_a_t(&src, rows, cols, ld, as_u16_mut(&mut at), rp, cp);
+                let mut bt = vec![7u32; rp * cp / 2];
+                pack_b_t(&src, rows, cols, ld, &mut bt, rp, cp);
+                force_portable_packers(false);
+                (a, b, at, bt)
+            };
+            let (want, got) = (run(true), run(false));
+            assert_eq!(want.0, got.0, "pack_a {rows}x{cols}");
+            assert_eq!(want.1, got.1, "pack_b {rows}x{cols}");
+            assert_eq!(want.2, got.2, "pack_a_t {rows}x{cols}");
+            assert_eq!(want.3, got.3, "pack_b_t {rows}x{cols}");
+        }
+    }
+
     #[test]
     fn packers_follow_the_panel_layout() {
         let mut rng = crate::rng::rng(3);

@@ -3,3 +3,5 @@
 
 pub mod amx;
 pub mod bf16;
+#[cfg(target_arch = "x86_64")]
+mod pack_avx512;
