@@ -13,7 +13,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use super::kernels::bf16::{self, Bf16Path};
+use super::kernels::bf16::{self, Bf16Path, Panel};
 use super::simd;
 
 /// Number format of the ensemble's matmuls.
@@ -330,25 +330,25 @@ pub struct MemberWork {
 #[derive(Debug, Clone)]
 pub struct Bf16Work {
     path: Bf16Path,
-    /// A panel (bf16, held as pairs in words so that it is 4-byte aligned).
-    a: Vec<u32>,
+    /// A panel (bf16, held as pairs in words).
+    a: Panel,
     /// B panel.
-    b: Vec<u32>,
+    b: Panel,
     /// Each hidden layer's output as the A panel of the next layer, written by the forward
     /// product's store (its padding columns stay zero from allocation).
-    acts: Vec<Vec<u32>>,
+    acts: Vec<Panel>,
     /// If set, the weights are taken to stay fixed for this work's lifetime (propagation): each
     /// layer's packed weights are kept in `wv` after their first use.
     pub fixed_weights: bool,
-    wv: Vec<Vec<u32>>,
+    wv: Vec<Panel>,
 }
 
 impl Default for Bf16Work {
     fn default() -> Self {
         Self {
             path: Bf16Path::detect(),
-            a: vec![],
-            b: vec![],
+            a: Panel::default(),
+            b: Panel::default(),
             acts: vec![],
             fixed_weights: false,
             wv: vec![],
@@ -363,13 +363,6 @@ impl Bf16Work {
             path,
             ..Self::default()
         }
-    }
-}
-
-/// Grows `v` to at least `n` elements (allocation on first use only).
-fn grow<T: Default + Clone>(v: &mut Vec<T>, n: usize) {
-    if v.len() < n {
-        v.resize(n, T::default());
     }
 }
 
@@ -403,43 +396,43 @@ fn matmul_bf16(
     } = bf;
     let need = from.into_iter().chain(to).max().map_or(0, |i| i + 1);
     if acts.len() < need {
-        acts.resize(need, vec![]);
+        acts.resize_with(need, Panel::default);
     }
     let at = to.unwrap_or(acts.len());
     let (lo, hi) = acts.split_at_mut(at);
     let a_panel: &[u16] = match from {
         Some(f) => {
             debug_assert!(to.is_none_or(|t| f < t));
-            &bf16::as_u16(&lo[f])[..mp * kp]
+            &bf16::as_u16(lo[f].words())[..mp * kp]
         }
         None => {
-            grow(pa, mp * kp / 2);
-            let pa = bf16::as_u16_mut(pa);
+            pa.grow(mp * kp / 2);
+            let pa = bf16::as_u16_mut(pa.words_mut());
             bf16::pack_a(a, n, l.fan_in, l.fan_in, pa, mp, kp);
             pa
         }
     };
     let out_panel = match to {
         Some(_) => {
-            grow(&mut hi[0], mp * np / 2);
-            Some(bf16::as_u16_mut(&mut hi[0]))
+            hi[0].grow(mp * np / 2);
+            Some(bf16::as_u16_mut(hi[0].words_mut()))
         }
         None => None,
     };
     let w = &p[l.w..l.b];
     let b: &[u32] = if *fixed_weights {
         if wv.len() <= idx {
-            wv.resize(idx + 1, vec![]);
+            wv.resize_with(idx + 1, Panel::default);
         }
         if wv[idx].is_empty() {
-            wv[idx] = vec![0; kp / 2 * np];
-            bf16::pack_b(w, l.fan_in, cols, l.fan_out, &mut wv[idx], kp, np);
+            wv[idx] = Panel::zeroed(kp / 2 * np);
+            bf16::pack_b(w, l.fan_in, cols, l.fan_out, wv[idx].words_mut(), kp, np);
         }
-        &wv[idx]
+        wv[idx].words()
     } else {
-        grow(pb, kp / 2 * np);
-        bf16::pack_b(w, l.fan_in, cols, l.fan_out, pb, kp, np);
-        pb
+        pb.grow(kp / 2 * np);
+        bf16::pack_b(w, l.fan_in, cols, l.fan_out, pb.words_mut(), kp, np);
+        pb.words()
     };
     let shape = bf16::Shape {
         m: mp,
@@ -510,10 +503,18 @@ pub(crate) fn head_cols_bf16(
 /// bf16 `gw (fan_in × fan_out) = aᵀ g` for `a (n × fan_in)`, `g (n × fan_out)`.
 fn weight_grad_bf16(bf: &mut Bf16Work, l: &LayerLayout, a: &[f32], g: &[f32], n: usize, gw: &mut [f32]) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
-    grow(&mut bf.a, kp * mp / 2);
-    bf16::pack_a_t(a, n, l.fan_in, l.fan_in, bf16::as_u16_mut(&mut bf.a), mp, kp);
-    grow(&mut bf.b, mp / 2 * np);
-    bf16::pack_b(g, n, l.fan_out, l.fan_out, &mut bf.b, mp, np);
+    bf.a.grow(kp * mp / 2);
+    bf16::pack_a_t(
+        a,
+        n,
+        l.fan_in,
+        l.fan_in,
+        bf16::as_u16_mut(bf.a.words_mut()),
+        mp,
+        kp,
+    );
+    bf.b.grow(mp / 2 * np);
+    bf16::pack_b(g, n, l.fan_out, l.fan_out, bf.b.words_mut(), mp, np);
     let shape = bf16::Shape {
         m: kp,
         n: np,
@@ -524,8 +525,8 @@ fn weight_grad_bf16(bf: &mut Bf16Work, l: &LayerLayout, a: &[f32], g: &[f32], n:
     };
     bf16::gemm(
         bf.path,
-        bf16::as_u16(&bf.a),
-        &bf.b,
+        bf16::as_u16(bf.a.words()),
+        bf.b.words(),
         gw,
         shape,
         bf16::Epilogue::default(),
@@ -535,10 +536,26 @@ fn weight_grad_bf16(bf: &mut Bf16Work, l: &LayerLayout, a: &[f32], g: &[f32], n:
 /// bf16 `da (n × fan_in) = g Wᵀ` for `g (n × fan_out)`.
 fn input_grad_bf16(bf: &mut Bf16Work, p: &[f32], l: &LayerLayout, g: &[f32], n: usize, da: &mut [f32]) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
-    grow(&mut bf.a, mp * np / 2);
-    bf16::pack_a(g, n, l.fan_out, l.fan_out, bf16::as_u16_mut(&mut bf.a), mp, np);
-    grow(&mut bf.b, np / 2 * kp);
-    bf16::pack_b_t(&p[l.w..l.b], l.fan_in, l.fan_out, l.fan_out, &mut bf.b, kp, np);
+    bf.a.grow(mp * np / 2);
+    bf16::pack_a(
+        g,
+        n,
+        l.fan_out,
+        l.fan_out,
+        bf16::as_u16_mut(bf.a.words_mut()),
+        mp,
+        np,
+    );
+    bf.b.grow(np / 2 * kp);
+    bf16::pack_b_t(
+        &p[l.w..l.b],
+        l.fan_in,
+        l.fan_out,
+        l.fan_out,
+        bf.b.words_mut(),
+        kp,
+        np,
+    );
     let shape = bf16::Shape {
         m: mp,
         n: kp,
@@ -549,8 +566,8 @@ fn input_grad_bf16(bf: &mut Bf16Work, p: &[f32], l: &LayerLayout, g: &[f32], n: 
     };
     bf16::gemm(
         bf.path,
-        bf16::as_u16(&bf.a),
-        &bf.b,
+        bf16::as_u16(bf.a.words()),
+        bf.b.words(),
         da,
         shape,
         bf16::Epilogue::default(),

@@ -280,6 +280,64 @@ pub fn pack_b_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32
     pack_b_t_portable(src, rows, cols, ld, dst, rp, cp)
 }
 
+/// Storage of a packed operand whose first word is 64-byte aligned, so that every 64-byte row of
+/// an AMX tile is one cache line (from a plain `Vec<u32>`, 16-byte aligned, each row straddled
+/// two lines and the kernel ran at less than half speed). New words are zero.
+#[derive(Debug, Default)]
+pub struct Panel {
+    buf: Vec<u32>,
+    off: usize,
+    len: usize,
+}
+
+impl Panel {
+    /// `n` zero words.
+    pub fn zeroed(n: usize) -> Self {
+        let mut p = Self::default();
+        p.grow(n);
+        p
+    }
+
+    /// Grows to at least `n` words (all zero after a reallocation; no change when `n` fits).
+    pub fn grow(&mut self, n: usize) {
+        if self.len >= n {
+            return;
+        }
+        let buf = vec![0u32; n + 15];
+        self.off = (64 - buf.as_ptr() as usize % 64) % 64 / 4;
+        self.buf = buf;
+        self.len = n;
+    }
+
+    /// Number of words.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether it holds no words.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// The words.
+    pub fn words(&self) -> &[u32] {
+        &self.buf[self.off..self.off + self.len]
+    }
+
+    /// The words, mutably.
+    pub fn words_mut(&mut self) -> &mut [u32] {
+        &mut self.buf[self.off..self.off + self.len]
+    }
+}
+
+impl Clone for Panel {
+    fn clone(&self) -> Self {
+        let mut p = Self::zeroed(self.len);
+        p.words_mut().copy_from_slice(self.words());
+        p
+    }
+}
+
 /// The bf16 halves of pair words, low half first (`u16` alignment divides `u32`'s).
 pub fn as_u16(w: &[u32]) -> &[u16] {
     // SAFETY: any u32 is two valid u16; the alignment of u32 satisfies u16's, so the prefix and
@@ -880,8 +938,12 @@ mod speed {
             (200, 22, 500, false),
         ] {
             let (mp, kp, np) = (pad(rows), pad(inner), pad(cols));
-            let a = vec![0x3f80u16; mp * kp];
-            let b = vec![0x3f803f80u32; kp / 2 * np];
+            let mut ap = Panel::zeroed(mp * kp / 2);
+            ap.words_mut().fill(0x3f803f80);
+            let a = as_u16(ap.words());
+            let mut bp = Panel::zeroed(kp / 2 * np);
+            bp.words_mut().fill(0x3f803f80);
+            let b = bp.words();
             let bv = vec![0.5f32; cols];
             let mut c = vec![0.0f32; rows * cols];
             let s = Shape {
@@ -897,12 +959,17 @@ mod speed {
                 relu: bias,
             };
             for path in paths() {
-                let reps = if path == Bf16Path::Amx { 400 } else { 4 };
-                let t = thread_cpu_s();
-                for _ in 0..reps {
-                    gemm(path, &a, &b, &mut c, s, e);
+                // The fastest of 20 rounds: the machines are shared, and a slow round only
+                // says something else ran.
+                let (rounds, reps) = if path == Bf16Path::Amx { (20, 20) } else { (1, 4) };
+                let mut dt = f64::INFINITY;
+                for _ in 0..rounds {
+                    let t = thread_cpu_s();
+                    for _ in 0..reps {
+                        gemm(path, a, b, &mut c, s, e);
+                    }
+                    dt = dt.min((thread_cpu_s() - t) / reps as f64);
                 }
-                let dt = (thread_cpu_s() - t) / reps as f64;
                 let fl = 2.0 * (rows * cols * inner) as f64;
                 println!(
                     "{path:?} {rows}x{cols}x{inner} bias={bias}: {:.1} us, {:.0} GFLOP/s (unpadded)",
