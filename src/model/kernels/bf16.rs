@@ -561,21 +561,105 @@ macro_rules! tile_store {
     };
 }
 
+/// Depth of one k chunk of [`gemm_amx`], in 32-deep steps: a chunk of a 32-column strip of `b`
+/// is 16 KiB, which stays in L1 while the 32-row strips of `a` stream past it (with the whole
+/// 512-deep strip, 32 KiB of `b` plus the streaming `a` overflow the 48 KiB L1).
+const KC: usize = 8;
+
+#[cfg(target_arch = "x86_64")]
+#[repr(C, align(64))]
+#[derive(Clone, Copy)]
+struct Tile([f32; 256]);
+
+#[cfg(target_arch = "x86_64")]
+thread_local! {
+    /// Accumulator tiles parked between k chunks (4 per 32-row block), per thread.
+    static PARKED: std::cell::RefCell<Vec<Tile>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// One k chunk of a 32 × 32 block: `tmm0-3 (+)= a0/a1 @ b0/b1` over `steps` 32-deep steps.
+#[cfg(target_arch = "x86_64")]
+macro_rules! amx_steps {
+    ($a0:expr, $a1:expr, $b0:expr, $b1:expr, $steps:expr) => {
+        std::arch::asm!(
+            "2:",
+            "tileloadd tmm4, [{a0} + {s64}*1]",
+            "tileloadd tmm6, [{b0} + {s64}*1]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tileloadd tmm7, [{b1} + {s64}*1]",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            "tileloadd tmm5, [{a1} + {s64}*1]",
+            "tdpbf16ps tmm2, tmm5, tmm6",
+            "tdpbf16ps tmm3, tmm5, tmm7",
+            "add {a0}, 1024",
+            "add {a1}, 1024",
+            "add {b0}, 1024",
+            "add {b1}, 1024",
+            "dec {kc}",
+            "jnz 2b",
+            a0 = inout(reg) $a0 => _,
+            a1 = inout(reg) $a1 => _,
+            b0 = inout(reg) $b0 => _,
+            b1 = inout(reg) $b1 => _,
+            kc = inout(reg) $steps => _,
+            s64 = in(reg) 64usize,
+            options(nostack, readonly),
+        )
+    };
+}
+
+/// Moves accumulator tile `$t` to or from `$p` (64-byte rows).
+#[cfg(target_arch = "x86_64")]
+macro_rules! tile_park {
+    (store $t:literal, $p:expr) => {
+        std::arch::asm!(concat!("tilestored [{p} + {s}*1], tmm", $t), p = in(reg) $p, s = in(reg) 64usize, options(nostack))
+    };
+    (load $t:literal, $p:expr) => {
+        std::arch::asm!(concat!("tileloadd tmm", $t, ", [{p} + {s}*1]"), p = in(reg) $p, s = in(reg) 64usize, options(nostack, readonly))
+    };
+}
+
 /// The AMX kernel: 32 × 32 blocks of `c` (tiles 0-3), two 16-row tiles of `a` (4, 5) and two
-/// 16-column tiles of `b` (6, 7) per 32-deep step. Column blocks outermost, so a block of `b`
-/// (`k` × 128 bytes) is read from L1 by every row block after the first. Tiles wholly inside
-/// `c` are stored in place, the others through a scratch tile; tiles wholly outside are dropped.
+/// 16-column tiles of `b` (6, 7) per 32-deep step. Column blocks outermost, then chunks of
+/// [`KC`] steps of depth, then row blocks, so a chunk of a column strip of `b` is read from L1 by
+/// every row block after the first; when the depth has more than one chunk, the accumulators
+/// are parked in a per-thread buffer between chunks (exact: f32 in, f32 out, so the sums are
+/// those of one pass). Tiles wholly inside `c` are stored in place, the others through a
+/// scratch tile; tiles wholly outside are dropped.
 ///
 /// # Safety
 /// AMX and AVX-512F available; panels and `c` as checked by `check`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
 unsafe fn gemm_amx(a: *const u16, b: *const u32, c: *mut f32, s: &Shape, e: Epilogue, panel: *mut u16) {
-    use std::arch::asm;
-    use std::arch::x86_64::*;
-    #[repr(C, align(64))]
-    struct Scratch([f32; 256]);
-    let mut scratch = Scratch([0.0; 256]);
+    PARKED.with_borrow_mut(|parked| {
+        let kt = s.k / 32;
+        let blocks = s.rows.div_ceil(32);
+        if kt > KC && parked.len() < 4 * blocks {
+            parked.resize(4 * blocks, Tile([0.0; 256]));
+        }
+        // SAFETY: the function's contract; the parked buffer holds 4 tiles per row block.
+        unsafe { gemm_amx_blocked(a, b, c, s, e, panel, parked.as_mut_ptr()) }
+    })
+}
+
+/// [`gemm_amx`] with its parking buffer (`4 × ceil(rows / 32)` tiles when `k > 32 KC`).
+///
+/// # Safety
+/// As [`gemm_amx`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+unsafe fn gemm_amx_blocked(
+    a: *const u16,
+    b: *const u32,
+    c: *mut f32,
+    s: &Shape,
+    e: Epilogue,
+    panel: *mut u16,
+    parked: *mut Tile,
+) {
+    let mut scratch = Tile([0.0; 256]);
+    let plain = e.bias.is_none() && !e.relu && panel.is_null();
     let cfg = super::amx::TileConfig::full();
     let kt = s.k / 32;
     let sc = s.ldc * 4;
@@ -586,109 +670,134 @@ unsafe fn gemm_amx(a: *const u16, b: *const u32, c: *mut f32, s: &Shape, e: Epil
             if j >= s.cols {
                 break;
             }
-            let b0 = b.add((j / 16) * kt * TB);
-            let b1 = b0.add(kt * TB);
-            for i in (0..s.m).step_by(32) {
-                if i >= s.rows {
-                    break;
-                }
-                let a0 = a.add((i / 16) * kt * TA);
-                let a1 = a0.add(kt * TA);
-                asm!(
-                    "tilezero tmm0",
-                    "tilezero tmm1",
-                    "tilezero tmm2",
-                    "tilezero tmm3",
-                    "2:",
-                    "tileloadd tmm4, [{a0} + {s64}*1]",
-                    "tileloadd tmm6, [{b0} + {s64}*1]",
-                    "tdpbf16ps tmm0, tmm4, tmm6",
-                    "tileloadd tmm7, [{b1} + {s64}*1]",
-                    "tdpbf16ps tmm1, tmm4, tmm7",
-                    "tileloadd tmm5, [{a1} + {s64}*1]",
-                    "tdpbf16ps tmm2, tmm5, tmm6",
-                    "tdpbf16ps tmm3, tmm5, tmm7",
-                    "add {a0}, 1024",
-                    "add {a1}, 1024",
-                    "add {b0}, 1024",
-                    "add {b1}, 1024",
-                    "dec {kc}",
-                    "jnz 2b",
-                    a0 = inout(reg) a0 => _,
-                    a1 = inout(reg) a1 => _,
-                    b0 = inout(reg) b0 => _,
-                    b1 = inout(reg) b1 => _,
-                    kc = inout(reg) kt => _,
-                    s64 = in(reg) 64usize,
-                    options(nostack, readonly),
-                );
-                // The accumulators stay in tmm0-3 between the asm blocks: nothing else here
-                // touches tile registers.
-                for (t, (di, dj)) in [(0usize, 0usize), (0, 16), (16, 0), (16, 16)]
-                    .into_iter()
-                    .enumerate()
-                {
-                    let (r0, c0) = (i + di, j + dj);
-                    if r0 >= s.rows || c0 >= s.cols {
-                        continue;
+            let bj = b.add((j / 16) * kt * TB);
+            for k0 in (0..kt).step_by(KC) {
+                let steps = KC.min(kt - k0);
+                let (first, last) = (k0 == 0, k0 + steps == kt);
+                let b0 = bj.add(k0 * TB);
+                let b1 = b0.add(kt * TB);
+                for i in (0..s.m).step_by(32) {
+                    if i >= s.rows {
+                        break;
                     }
-                    let (h, w) = ((s.rows - r0).min(16), (s.cols - c0).min(16));
-                    let direct = h == 16 && w == 16;
-                    let (p, stride) = if direct {
-                        (c.add(r0 * s.ldc + c0), sc)
+                    let a0 = a.add((i / 16) * kt * TA + k0 * TA);
+                    let a1 = a0.add(kt * TA);
+                    let park = parked.add(4 * (i / 32));
+                    if first {
+                        std::arch::asm!(
+                            "tilezero tmm0",
+                            "tilezero tmm1",
+                            "tilezero tmm2",
+                            "tilezero tmm3",
+                            options(nostack, nomem)
+                        );
                     } else {
-                        (scratch.0.as_mut_ptr(), 64)
-                    };
-                    match t {
-                        0 => tile_store!("0", p, stride),
-                        1 => tile_store!("1", p, stride),
-                        2 => tile_store!("2", p, stride),
-                        _ => tile_store!("3", p, stride),
+                        tile_park!(load "0", park);
+                        tile_park!(load "1", park.add(1));
+                        tile_park!(load "2", park.add(2));
+                        tile_park!(load "3", park.add(3));
                     }
-                    if direct && e.bias.is_none() && !e.relu && panel.is_null() {
+                    amx_steps!(a0, a1, b0, b1, steps);
+                    if !last {
+                        tile_park!(store "0", park);
+                        tile_park!(store "1", park.add(1));
+                        tile_park!(store "2", park.add(2));
+                        tile_park!(store "3", park.add(3));
                         continue;
                     }
-                    // The epilogue in 16-wide vectors (as `simd::bias_act`, up to the sign of
-                    // a zero), masked to the tile's `w` columns.
-                    let mask: __mmask16 = if w == 16 { 0xffff } else { (1u16 << w) - 1 };
-                    let bias = match e.bias {
-                        Some(b) => _mm512_maskz_loadu_ps(mask, b.as_ptr().add(c0)),
-                        None => _mm512_setzero_ps(),
-                    };
-                    let zero = _mm512_setzero_ps();
-                    for r in 0..h {
-                        let dst = c.add((r0 + r) * s.ldc + c0);
-                        let src = if direct {
-                            dst as *const f32
+                    // The accumulators stay in tmm0-3 between the asm blocks: nothing else here
+                    // touches tile registers.
+                    for (t, (di, dj)) in [(0usize, 0usize), (0, 16), (16, 0), (16, 16)]
+                        .into_iter()
+                        .enumerate()
+                    {
+                        let (r0, c0) = (i + di, j + dj);
+                        if r0 >= s.rows || c0 >= s.cols {
+                            continue;
+                        }
+                        let (h, w) = ((s.rows - r0).min(16), (s.cols - c0).min(16));
+                        let direct = h == 16 && w == 16;
+                        let (p, stride) = if direct {
+                            (c.add(r0 * s.ldc + c0), sc)
                         } else {
-                            scratch.0.as_ptr().add(r * 16)
+                            (scratch.0.as_mut_ptr(), 64)
                         };
-                        let mut v = _mm512_maskz_loadu_ps(mask, src);
-                        if e.bias.is_some() {
-                            v = _mm512_add_ps(v, bias);
+                        match t {
+                            0 => tile_store!("0", p, stride),
+                            1 => tile_store!("1", p, stride),
+                            2 => tile_store!("2", p, stride),
+                            _ => tile_store!("3", p, stride),
                         }
-                        if e.relu {
-                            v = _mm512_max_ps(v, zero);
+                        if direct && plain {
+                            continue;
                         }
-                        _mm512_mask_storeu_ps(dst, mask, v);
-                        if !panel.is_null() {
-                            // `to_bf16` in 16 lanes.
-                            let bits = _mm512_castps_si512(v);
-                            let hi = _mm512_srli_epi32::<16>(bits);
-                            let odd = _mm512_and_si512(hi, _mm512_set1_epi32(1));
-                            let rnd = _mm512_add_epi32(_mm512_set1_epi32(0x7fff), odd);
-                            let r16 = _mm512_srli_epi32::<16>(_mm512_add_epi32(bits, rnd));
-                            let q16 = _mm512_or_si512(hi, _mm512_set1_epi32(0x40));
-                            let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
-                            let h = _mm512_cvtepi32_epi16(_mm512_mask_blend_epi32(nan, r16, q16));
-                            let at = panel.add(a_index(s.n, r0 + r, c0));
-                            _mm256_mask_storeu_epi16(at as *mut i16, mask, h);
-                        }
+                        finish_rows(p, stride / 4, r0, c0, h, w, c, s, e, panel);
                     }
                 }
             }
         }
         super::amx::release();
+    }
+}
+
+/// The epilogue of one stored tile of [`gemm_amx_blocked`] (`h × w` at `(r0, c0)` of `c`, read
+/// from `src` with row stride `ld` floats): `c = relu?(src + bias)`, in 16-wide vectors as
+/// `simd::bias_act` (up to the sign of a zero), masked to the tile's width, and its bf16 copy
+/// into `panel` when not null.
+///
+/// # Safety
+/// AVX-512F/BW available; the tile lies inside `c` (and `panel`, when not null) and `src` holds
+/// `h` rows of 16.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+#[inline]
+unsafe fn finish_rows(
+    src: *const f32,
+    ld: usize,
+    r0: usize,
+    c0: usize,
+    h: usize,
+    w: usize,
+    c: *mut f32,
+    s: &Shape,
+    e: Epilogue,
+    panel: *mut u16,
+) {
+    use std::arch::x86_64::*;
+    let mask: __mmask16 = if w == 16 { 0xffff } else { (1u16 << w) - 1 };
+    let zero = _mm512_setzero_ps();
+    let bias = match e.bias {
+        // SAFETY: `check` verified the bias covers every stored column.
+        Some(b) => unsafe { _mm512_maskz_loadu_ps(mask, b.as_ptr().add(c0)) },
+        None => zero,
+    };
+    for r in 0..h {
+        // SAFETY: the tile's rows and masked columns lie inside `c`, `src` and `panel`.
+        unsafe {
+            let dst = c.add((r0 + r) * s.ldc + c0);
+            let mut v = _mm512_maskz_loadu_ps(mask, src.add(r * ld));
+            if e.bias.is_some() {
+                v = _mm512_add_ps(v, bias);
+            }
+            if e.relu {
+                v = _mm512_max_ps(v, zero);
+            }
+            _mm512_mask_storeu_ps(dst, mask, v);
+            if !panel.is_null() {
+                // `to_bf16` in 16 lanes.
+                let bits = _mm512_castps_si512(v);
+                let hi = _mm512_srli_epi32::<16>(bits);
+                let odd = _mm512_and_si512(hi, _mm512_set1_epi32(1));
+                let rnd = _mm512_add_epi32(_mm512_set1_epi32(0x7fff), odd);
+                let r16 = _mm512_srli_epi32::<16>(_mm512_add_epi32(bits, rnd));
+                let q16 = _mm512_or_si512(hi, _mm512_set1_epi32(0x40));
+                let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
+                let h = _mm512_cvtepi32_epi16(_mm512_mask_blend_epi32(nan, r16, q16));
+                let at = panel.add(a_index(s.n, r0 + r, c0));
+                _mm256_mask_storeu_epi16(at as *mut i16, mask, h);
+            }
+        }
     }
 }
 
@@ -819,84 +928,87 @@ mod tests {
     #[test]
     fn every_path_matches_the_reference() {
         let mut rng = crate::rng::rng(5);
-        let (rows, inner, cols) = (45, 70, 37);
-        let x = random(&mut rng, rows * inner);
-        let w = random(&mut rng, inner * cols);
-        let bias = random(&mut rng, cols);
-        let (mp, kp, np) = (pad(rows), pad(inner), pad(cols));
-        // x @ w, with x packed as A and w as B.
-        let mut a = vec![0u32; mp * kp / 2];
-        pack_a(&x, rows, inner, inner, as_u16_mut(&mut a), mp, kp);
-        let mut b = vec![0u32; kp / 2 * np];
-        pack_b(&w, inner, cols, cols, &mut b, kp, np);
-        // The same product as (xᵀ)ᵀ @ (wᵀ)ᵀ through the transposing packers.
-        let xt: Vec<f32> = (0..inner * rows)
-            .map(|i| x[(i % rows) * inner + i / rows])
-            .collect();
-        let wt: Vec<f32> = (0..cols * inner)
-            .map(|i| w[(i % inner) * cols + i / inner])
-            .collect();
-        let mut a_t = vec![0u32; mp * kp / 2];
-        pack_a_t(&xt, inner, rows, rows, as_u16_mut(&mut a_t), kp, mp);
-        let mut b_t = vec![0u32; kp / 2 * np];
-        pack_b_t(&wt, cols, inner, inner, &mut b_t, np, kp);
-        assert_eq!(a, a_t);
-        assert_eq!(b, b_t);
-        let a = as_u16(&a);
-        let mut want = vec![0.0f32; mp * np];
-        gemm_reference(a, &b, &mut want, mp, np, kp);
-        // Exact products in f64 of the unrounded inputs differ from `want` by the bf16 rounding.
-        for j in 0..cols {
-            let e: f64 = (0..inner).map(|p| x[p] as f64 * w[p * cols + j] as f64).sum();
-            assert!((e - want[j] as f64).abs() < 0.05, "{j}: {e} vs {}", want[j]);
-        }
-        let ldc = cols + 3;
-        let shape = Shape {
-            m: mp,
-            n: np,
-            k: kp,
-            rows,
-            cols,
-            ldc,
-        };
-        for path in paths() {
-            for (bias, relu) in [(None, false), (Some(&bias[..]), true), (Some(&bias[..]), false)] {
-                let mut got = vec![f32::NAN; rows * ldc];
-                let mut panel = vec![0u16; mp * np];
-                gemm_into(
-                    path,
-                    a,
-                    &b,
-                    &mut got,
-                    shape,
-                    Epilogue { bias, relu },
-                    Some(&mut panel),
-                );
-                for i in 0..mp {
-                    for j in 0..np {
-                        let want = if i < rows && j < cols {
-                            to_bf16(got[i * ldc + j])
-                        } else {
-                            0
-                        };
-                        assert_eq!(panel[a_index(np, i, j)], want, "{path:?} panel {i} {j}");
+        // The second shape runs the AMX kernel over 3 k chunks, the last one partial, and 3
+        // row blocks.
+        for (rows, inner, cols) in [(45, 70, 37), (70, 600, 37)] {
+            let x = random(&mut rng, rows * inner);
+            let w = random(&mut rng, inner * cols);
+            let bias = random(&mut rng, cols);
+            let (mp, kp, np) = (pad(rows), pad(inner), pad(cols));
+            // x @ w, with x packed as A and w as B.
+            let mut a = vec![0u32; mp * kp / 2];
+            pack_a(&x, rows, inner, inner, as_u16_mut(&mut a), mp, kp);
+            let mut b = vec![0u32; kp / 2 * np];
+            pack_b(&w, inner, cols, cols, &mut b, kp, np);
+            // The same product as (xᵀ)ᵀ @ (wᵀ)ᵀ through the transposing packers.
+            let xt: Vec<f32> = (0..inner * rows)
+                .map(|i| x[(i % rows) * inner + i / rows])
+                .collect();
+            let wt: Vec<f32> = (0..cols * inner)
+                .map(|i| w[(i % inner) * cols + i / inner])
+                .collect();
+            let mut a_t = vec![0u32; mp * kp / 2];
+            pack_a_t(&xt, inner, rows, rows, as_u16_mut(&mut a_t), kp, mp);
+            let mut b_t = vec![0u32; kp / 2 * np];
+            pack_b_t(&wt, cols, inner, inner, &mut b_t, np, kp);
+            assert_eq!(a, a_t);
+            assert_eq!(b, b_t);
+            let a = as_u16(&a);
+            let mut want = vec![0.0f32; mp * np];
+            gemm_reference(a, &b, &mut want, mp, np, kp);
+            // Exact products in f64 of the unrounded inputs differ from `want` by the bf16 rounding.
+            for j in 0..cols {
+                let e: f64 = (0..inner).map(|p| x[p] as f64 * w[p * cols + j] as f64).sum();
+                assert!((e - want[j] as f64).abs() < 0.05, "{j}: {e} vs {}", want[j]);
+            }
+            let ldc = cols + 3;
+            let shape = Shape {
+                m: mp,
+                n: np,
+                k: kp,
+                rows,
+                cols,
+                ldc,
+            };
+            for path in paths() {
+                for (bias, relu) in [(None, false), (Some(&bias[..]), true), (Some(&bias[..]), false)] {
+                    let mut got = vec![f32::NAN; rows * ldc];
+                    let mut panel = vec![0u16; mp * np];
+                    gemm_into(
+                        path,
+                        a,
+                        &b,
+                        &mut got,
+                        shape,
+                        Epilogue { bias, relu },
+                        Some(&mut panel),
+                    );
+                    for i in 0..mp {
+                        for j in 0..np {
+                            let want = if i < rows && j < cols {
+                                to_bf16(got[i * ldc + j])
+                            } else {
+                                0
+                            };
+                            assert_eq!(panel[a_index(np, i, j)], want, "{path:?} panel {i} {j}");
+                        }
                     }
-                }
-                for i in 0..rows {
-                    for j in 0..ldc {
-                        let g = got[i * ldc + j];
-                        if j >= cols {
-                            assert!(g.is_nan(), "{path:?} wrote outside c at {i} {j}");
-                            continue;
+                    for i in 0..rows {
+                        for j in 0..ldc {
+                            let g = got[i * ldc + j];
+                            if j >= cols {
+                                assert!(g.is_nan(), "{path:?} wrote outside c at {i} {j}");
+                                continue;
+                            }
+                            let mut r = want[i * np + j] + bias.map_or(0.0, |b| b[j]);
+                            if relu {
+                                r = r.max(0.0);
+                            }
+                            assert!(
+                                (g - r).abs() <= 1e-5 * (kp as f32 / 96.0).max(1.0) * (1.0 + r.abs()),
+                                "{path:?} [{i} {j}]: {g} vs {r}"
+                            );
                         }
-                        let mut r = want[i * np + j] + bias.map_or(0.0, |b| b[j]);
-                        if relu {
-                            r = r.max(0.0);
-                        }
-                        assert!(
-                            (g - r).abs() <= 1e-5 * (1.0 + r.abs()),
-                            "{path:?} [{i} {j}]: {g} vs {r}"
-                        );
                     }
                 }
             }
