@@ -117,6 +117,42 @@ unsafe fn store(dst: &mut [u32], at: usize, v: __m512i) {
     unsafe { _mm512_storeu_si512(dst.as_mut_ptr().add(at) as *mut __m512i, v) }
 }
 
+/// Pair words of rows `r` and `r + 1` of `src` at columns `c0..c0 + w` (rows at or past `rows`
+/// read as zeros).
+///
+/// # Safety
+/// The rows below `rows` hold `c0 + w` values from their start `row * ld`.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn pair_rows(src: &[f32], rows: usize, ld: usize, r: usize, c0: usize, w: usize) -> __m512i {
+    let width = |row: usize| if row < rows { w } else { 0 };
+    // SAFETY: the caller's contract.
+    unsafe {
+        pairs(
+            load(src, r * ld + c0, width(r)),
+            load(src, (r + 1) * ld + c0, width(r + 1)),
+        )
+    }
+}
+
+/// 32 consecutive bf16 of row `r` of `src` from column `c0` (`w` of them valid, the rest and
+/// rows at or past `rows` zero).
+///
+/// # Safety
+/// As [`pair_rows`], for `w` up to 32.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn run_row(src: &[f32], rows: usize, ld: usize, r: usize, c0: usize, w: usize) -> __m512i {
+    let w = if r < rows { w } else { 0 };
+    // SAFETY: the caller's contract.
+    unsafe {
+        run32(
+            load(src, r * ld + c0, w.min(16)),
+            load(src, r * ld + c0 + 16, w.saturating_sub(16)),
+        )
+    }
+}
+
 /// [`super::bf16::pack_a`]; `dst` as words (pairs of consecutive depths).
 ///
 /// # Safety
@@ -134,17 +170,10 @@ pub unsafe fn pack_a(
     let kt = cp / 32;
     for r in 0..rp {
         for t in 0..kt {
-            let c0 = t * 32;
-            let w = if r < rows {
-                cols.saturating_sub(c0).min(32)
-            } else {
-                0
-            };
             // SAFETY: the loads stay inside row `r`'s `cols` values, the store inside the tile.
             unsafe {
-                let v0 = load(src, r * ld + c0, w.min(16));
-                let v1 = load(src, r * ld + c0 + 16, w.saturating_sub(16));
-                store(dst, (((r / 16) * kt + t) * TA + (r % 16) * 32) / 2, run32(v0, v1));
+                let v = run_row(src, rows, ld, r, t * 32, cols.saturating_sub(t * 32).min(32));
+                store(dst, (((r / 16) * kt + t) * TA + (r % 16) * 32) / 2, v);
             }
         }
     }
@@ -166,16 +195,16 @@ pub unsafe fn pack_b(
 ) {
     let kt = rp / 32;
     for p in 0..rp / 2 {
-        let (r0, r1) = (2 * p, 2 * p + 1);
         for t in 0..cp / 16 {
-            let j0 = t * 16;
-            let w = cols.saturating_sub(j0).min(16);
+            let w = cols.saturating_sub(t * 16).min(16);
             // SAFETY: as in `pack_a`.
             unsafe {
-                let lo = load(src, r0 * ld + j0, if r0 < rows { w } else { 0 });
-                let hi = load(src, r1 * ld + j0, if r1 < rows { w } else { 0 });
-                store(dst, (t * kt + p / 16) * TB + (p % 16) * 16, pairs(lo, hi));
-            }
+                store(
+                    dst,
+                    (t * kt + p / 16) * TB + (p % 16) * 16,
+                    pair_rows(src, rows, ld, 2 * p, t * 16, w),
+                )
+            };
         }
     }
 }
@@ -201,13 +230,8 @@ pub unsafe fn pack_a_t(
         for pt in 0..kt {
             let mut blk = [_mm512_setzero_si512(); 16];
             for (q, b) in blk.iter_mut().enumerate() {
-                let (r0, r1) = (2 * (pt * 16 + q), 2 * (pt * 16 + q) + 1);
                 // SAFETY: as in `pack_a`.
-                unsafe {
-                    let lo = load(src, r0 * ld + i0, if r0 < rows { w } else { 0 });
-                    let hi = load(src, r1 * ld + i0, if r1 < rows { w } else { 0 });
-                    *b = pairs(lo, hi);
-                }
+                *b = unsafe { pair_rows(src, rows, ld, 2 * (pt * 16 + q), i0, w) };
             }
             for (ii, v) in transpose(blk).into_iter().enumerate() {
                 // SAFETY: inside the tile.
@@ -238,14 +262,8 @@ pub unsafe fn pack_b_t(
             let w = cols.saturating_sub(c0).min(32);
             let mut blk = [_mm512_setzero_si512(); 16];
             for (jj, b) in blk.iter_mut().enumerate() {
-                let j = jt * 16 + jj;
-                let w = if j < rows { w } else { 0 };
                 // SAFETY: as in `pack_a`.
-                unsafe {
-                    let v0 = load(src, j * ld + c0, w.min(16));
-                    let v1 = load(src, j * ld + c0 + 16, w.saturating_sub(16));
-                    *b = run32(v0, v1);
-                }
+                *b = unsafe { run_row(src, rows, ld, jt * 16 + jj, c0, w) };
             }
             for (q, v) in transpose(blk).into_iter().enumerate() {
                 // SAFETY: inside the tile.
