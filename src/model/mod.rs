@@ -29,6 +29,7 @@
 //! single-threaded matmuls inside (measured faster on 2 cores than parallel matmuls); results
 //! are bit-identical for any number of threads.
 
+pub mod aligned;
 pub mod evaluator;
 pub mod io;
 pub mod kernels;

@@ -403,11 +403,11 @@ fn matmul_bf16(
     let a_panel: &[u16] = match from {
         Some(f) => {
             debug_assert!(to.is_none_or(|t| f < t));
-            &bf16::as_u16(lo[f].words())[..mp * kp]
+            &bf16::as_u16(&lo[f][..])[..mp * kp]
         }
         None => {
             pa.grow(mp * kp / 2);
-            let pa = bf16::as_u16_mut(pa.words_mut());
+            let pa = bf16::as_u16_mut(&mut pa[..]);
             bf16::pack_a(a, n, l.fan_in, l.fan_in, pa, mp, kp);
             pa
         }
@@ -415,7 +415,7 @@ fn matmul_bf16(
     let out_panel = match to {
         Some(_) => {
             hi[0].grow(mp * np / 2);
-            Some(bf16::as_u16_mut(hi[0].words_mut()))
+            Some(bf16::as_u16_mut(&mut hi[0][..]))
         }
         None => None,
     };
@@ -426,13 +426,13 @@ fn matmul_bf16(
         }
         if wv[idx].is_empty() {
             wv[idx] = Panel::zeroed(kp / 2 * np);
-            bf16::pack_b(w, l.fan_in, cols, l.fan_out, wv[idx].words_mut(), kp, np);
+            bf16::pack_b(w, l.fan_in, cols, l.fan_out, &mut wv[idx][..], kp, np);
         }
-        wv[idx].words()
+        &wv[idx][..]
     } else {
         pb.grow(kp / 2 * np);
-        bf16::pack_b(w, l.fan_in, cols, l.fan_out, pb.words_mut(), kp, np);
-        pb.words()
+        bf16::pack_b(w, l.fan_in, cols, l.fan_out, &mut pb[..], kp, np);
+        &pb[..]
     };
     let shape = bf16::Shape {
         m: mp,
@@ -504,17 +504,9 @@ pub(crate) fn head_cols_bf16(
 fn weight_grad_bf16(bf: &mut Bf16Work, l: &LayerLayout, a: &[f32], g: &[f32], n: usize, gw: &mut [f32]) {
     let (mp, kp, np) = (bf16::pad(n), bf16::pad(l.fan_in), bf16::pad(l.fan_out));
     bf.a.grow(kp * mp / 2);
-    bf16::pack_a_t(
-        a,
-        n,
-        l.fan_in,
-        l.fan_in,
-        bf16::as_u16_mut(bf.a.words_mut()),
-        mp,
-        kp,
-    );
+    bf16::pack_a_t(a, n, l.fan_in, l.fan_in, bf16::as_u16_mut(&mut bf.a[..]), mp, kp);
     bf.b.grow(mp / 2 * np);
-    bf16::pack_b(g, n, l.fan_out, l.fan_out, bf.b.words_mut(), mp, np);
+    bf16::pack_b(g, n, l.fan_out, l.fan_out, &mut bf.b[..], mp, np);
     let shape = bf16::Shape {
         m: kp,
         n: np,
@@ -525,8 +517,8 @@ fn weight_grad_bf16(bf: &mut Bf16Work, l: &LayerLayout, a: &[f32], g: &[f32], n:
     };
     bf16::gemm(
         bf.path,
-        bf16::as_u16(bf.a.words()),
-        bf.b.words(),
+        bf16::as_u16(&bf.a[..]),
+        &bf.b[..],
         gw,
         shape,
         bf16::Epilogue::default(),
@@ -542,7 +534,7 @@ fn input_grad_bf16(bf: &mut Bf16Work, p: &[f32], l: &LayerLayout, g: &[f32], n: 
         n,
         l.fan_out,
         l.fan_out,
-        bf16::as_u16_mut(bf.a.words_mut()),
+        bf16::as_u16_mut(&mut bf.a[..]),
         mp,
         np,
     );
@@ -552,7 +544,7 @@ fn input_grad_bf16(bf: &mut Bf16Work, p: &[f32], l: &LayerLayout, g: &[f32], n: 
         l.fan_in,
         l.fan_out,
         l.fan_out,
-        bf.b.words_mut(),
+        &mut bf.b[..],
         kp,
         np,
     );
@@ -566,8 +558,8 @@ fn input_grad_bf16(bf: &mut Bf16Work, p: &[f32], l: &LayerLayout, g: &[f32], n: 
     };
     bf16::gemm(
         bf.path,
-        bf16::as_u16(bf.a.words()),
-        bf.b.words(),
+        bf16::as_u16(&bf.a[..]),
+        &bf.b[..],
         da,
         shape,
         bf16::Epilogue::default(),

@@ -26,6 +26,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::EnsembleModel;
+use super::aligned::Aligned;
 use super::network::{
     LayerLayout, MemberWork, Precision, forward_hidden, forward_member, head_cols_bf16, view, view_mut,
     zeroupper,
@@ -106,10 +107,11 @@ const BLK: usize = 96;
 struct MemberSlot {
     mw: MemberWork,
     /// Feature-major (column-major `rows × features`) input, hidden activations and output of
-    /// up to `CHUNK` rows.
-    cx: Vec<f32>,
-    cacts: Vec<Vec<f32>>,
-    cout: Vec<f32>,
+    /// up to `CHUNK` rows, 64-byte aligned: every 96-row column then starts on a cache line, so
+    /// the microkernel's vector loads and stores each touch one line.
+    cx: Aligned<f32>,
+    cacts: Vec<Aligned<f32>>,
+    cout: Aligned<f32>,
     /// `cap × obs` (mean mode: the mean head without its bias) or `cap × out_dim` (other modes).
     out: Vec<f32>,
 }
@@ -169,9 +171,9 @@ impl ChunkWork {
             slots: (0..arch.members)
                 .map(|_| MemberSlot {
                     mw: MemberWork::bf16_fixed(arch, rows, model.config.precision),
-                    cx: vec![0.0; rows * arch.in_dim],
-                    cacts: arch.hidden.iter().map(|&h| vec![0.0; rows * h]).collect(),
-                    cout: vec![0.0; rows * arch.out_dim],
+                    cx: Aligned::zeroed(rows * arch.in_dim),
+                    cacts: arch.hidden.iter().map(|&h| Aligned::zeroed(rows * h)).collect(),
+                    cout: Aligned::zeroed(rows * arch.out_dim),
                     out: vec![0.0; cap * arch.out_dim],
                 })
                 .collect(),

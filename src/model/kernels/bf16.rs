@@ -280,63 +280,10 @@ pub fn pack_b_t(src: &[f32], rows: usize, cols: usize, ld: usize, dst: &mut [u32
     pack_b_t_portable(src, rows, cols, ld, dst, rp, cp)
 }
 
-/// Storage of a packed operand whose first word is 64-byte aligned, so that every 64-byte row of
-/// an AMX tile is one cache line (from a plain `Vec<u32>`, 16-byte aligned, each row straddled
-/// two lines and the kernel ran at less than half speed). New words are zero.
-#[derive(Debug, Default)]
-pub struct Panel {
-    buf: Vec<u32>,
-    off: usize,
-    len: usize,
-}
-
-impl Panel {
-    /// `n` zero words.
-    pub fn zeroed(n: usize) -> Self {
-        let mut p = Self::default();
-        p.grow(n);
-        p
-    }
-
-    /// Grows to at least `n` words (all zero after a reallocation; no change when `n` fits).
-    pub fn grow(&mut self, n: usize) {
-        if self.len >= n {
-            return;
-        }
-        let buf = vec![0u32; n + 15];
-        self.off = (64 - buf.as_ptr() as usize % 64) % 64 / 4;
-        self.buf = buf;
-        self.len = n;
-    }
-
-    /// Number of words.
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    /// Whether it holds no words.
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
-    /// The words.
-    pub fn words(&self) -> &[u32] {
-        &self.buf[self.off..self.off + self.len]
-    }
-
-    /// The words, mutably.
-    pub fn words_mut(&mut self) -> &mut [u32] {
-        &mut self.buf[self.off..self.off + self.len]
-    }
-}
-
-impl Clone for Panel {
-    fn clone(&self) -> Self {
-        let mut p = Self::zeroed(self.len);
-        p.words_mut().copy_from_slice(self.words());
-        p
-    }
-}
+/// Storage of a packed operand, its first word 64-byte aligned so that every 64-byte row of an
+/// AMX tile is one cache line (from a plain `Vec<u32>`, each row straddled two lines and the
+/// kernel ran at less than half speed).
+pub type Panel = crate::model::aligned::Aligned<u32>;
 
 /// The bf16 halves of pair words, low half first (`u16` alignment divides `u32`'s).
 pub fn as_u16(w: &[u32]) -> &[u16] {
@@ -1051,11 +998,11 @@ mod speed {
         ] {
             let (mp, kp, np) = (pad(rows), pad(inner), pad(cols));
             let mut ap = Panel::zeroed(mp * kp / 2);
-            ap.words_mut().fill(0x3f803f80);
-            let a = as_u16(ap.words());
+            ap.fill(0x3f803f80);
+            let a = as_u16(&ap);
             let mut bp = Panel::zeroed(kp / 2 * np);
-            bp.words_mut().fill(0x3f803f80);
-            let b = bp.words();
+            bp.fill(0x3f803f80);
+            let b = &bp[..];
             let bv = vec![0.5f32; cols];
             let mut c = vec![0.0f32; rows * cols];
             let s = Shape {
