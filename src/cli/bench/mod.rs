@@ -175,19 +175,23 @@ fn bench_env(repeats: usize) -> Result<Vec<Line>> {
         });
         out.push(Line::num(format!("{name}.env_steps_per_s"), rate, "steps/s"));
     }
-    out.push(Line::num(
-        "ball_in_cup.env_steps_per_s_open_loop".into(),
-        bench_bic_open_loop(repeats)?,
-        "steps/s",
-    ));
+    for name in ["ball_in_cup", "redundant_arm"] {
+        out.push(Line::num(
+            format!("{name}.env_steps_per_s_open_loop"),
+            bench_open_loop(name, repeats)?,
+            "steps/s",
+        ));
+    }
     Ok(out)
 }
 
-/// Ball in cup stepped open loop as the MuJoCo peer (`../shared/peers/mujoco_bic_bench.py`)
-/// steps it: 64 episodes of fixed action sequences, uniform in [-1, 1]^3 and held for 5 env steps,
-/// from rest; no controller. The median of `repeats` env-steps-per-second figures, one core.
-fn bench_bic_open_loop(repeats: usize) -> Result<f64> {
-    let e = env::make("ball_in_cup")?;
+/// An environment stepped open loop, as the MuJoCo peer (`../shared/peers/mujoco_bic_bench.py`)
+/// steps ball in cup: 64 episodes of fixed action sequences, uniform in [-1, 1] per joint and held
+/// for 5 env steps, from the reset state; no controller (for the arm: the physics' own limit,
+/// apart from the controller's sigmoids and tanh). The median of `repeats` env-steps-per-second
+/// figures, one core.
+fn bench_open_loop(name: &str, repeats: usize) -> Result<f64> {
+    let e = env::make(name)?;
     let (h, o, ad) = (e.horizon(), e.obs_dim(), e.act_dim());
     let n_seq = 64;
     let mut r = rng::rng(0);
