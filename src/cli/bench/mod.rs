@@ -33,7 +33,8 @@ pub struct BenchArgs {
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
 enum What {
-    /// Real-environment steps per second (closed-loop random controllers, one core).
+    /// Real-environment steps per second, one core: closed loop (random controllers) and open
+    /// loop (fixed action sequences, no controller).
     Env,
     /// One gradient step of the default ensemble (batch 512 per member), both environments.
     Train,
