@@ -1,6 +1,6 @@
 //! The batched prediction errors (every start state streamed through one batch, the full
 //! horizon alongside the n-step rollouts) against rolling every horizon out on its own: the same
-//! bits, for f32 and bf16 models, on 1 and 2 threads.
+//! bits, for f32 and bf16 models, with and without history, on 1 and 2 threads.
 
 use mbns::data::{TestTrajectories, Transitions};
 use mbns::eval::{ClosedLoop, ModelClosedLoop, PredictionErrors, prediction_errors};
@@ -44,7 +44,12 @@ fn data(episodes: usize, len: usize, seed: u64) -> Transitions {
 }
 
 fn model(precision: Precision) -> EnsembleModel {
+    model_with(precision, false)
+}
+
+fn model_with(precision: Precision, history: bool) -> EnsembleModel {
     let cfg = TrainConfig {
+        history,
         members: 3,
         hidden: vec![64, 64],
         batch_size: 128,
@@ -114,15 +119,24 @@ fn batched_errors_are_the_per_horizon_bits() {
     // feature-major blocks and their row-major remainder as the batch drains.
     let lens: Vec<usize> = (0..40).map(|i| [60, 23, 0, 1, 20, 47, 59, 5][i % 8]).collect();
     let test = test_set(&lens);
-    for precision in [Precision::F32, Precision::Bf16] {
-        let m = model(precision);
+    for (precision, history) in [
+        (Precision::F32, false),
+        (Precision::Bf16, false),
+        (Precision::F32, true),
+        (Precision::Bf16, true),
+    ] {
+        let m = model_with(precision, history);
+        assert_eq!(m.norm.history, history);
         let cl = ModelClosedLoop::new(&m, Propagation::Mean, 3);
         for ns in [vec![1, 20], vec![5, 1, 5, 60]] {
             let want = on_threads(2, || prediction_errors(&PerHorizon(&cl), &test, &ns).unwrap());
             assert!(want.horizons.iter().all(|h| h.stats.mean.is_finite()));
             for threads in [1, 2] {
                 let got = on_threads(threads, || prediction_errors(&cl, &test, &ns).unwrap());
-                assert_eq!(got, want, "{precision:?} {ns:?} on {threads} threads");
+                assert_eq!(
+                    got, want,
+                    "{precision:?} history {history} {ns:?} on {threads} threads"
+                );
             }
         }
     }

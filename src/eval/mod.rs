@@ -50,8 +50,10 @@ pub trait ClosedLoop {
 
 /// One model step of a batch of independent rows.
 pub trait RowStepper: Send {
-    /// Next states `next (n × obs)` of `obs (n × obs)` under `act (n × act)`, `n <= cap`.
-    fn step(&mut self, obs: &[f64], act: &[f64], next: &mut [f64]);
+    /// Next states `next (n × obs)` of `obs (n × obs)` under `act (n × act)`, `n <= cap`;
+    /// `prev`: each row's step before (`n × obs`, `n × act`), given when the model
+    /// [uses history](ClosedLoop::uses_history).
+    fn step(&mut self, obs: &[f64], act: &[f64], prev: crate::model::BatchPrev, next: &mut [f64]);
 }
 
 /// The ensemble's `mean` propagation with a workspace allocated once.
@@ -61,8 +63,8 @@ struct MeanStepper<'m> {
 }
 
 impl RowStepper for MeanStepper<'_> {
-    fn step(&mut self, obs: &[f64], act: &[f64], next: &mut [f64]) {
-        self.prop.step(obs, act, next, &mut self.rng);
+    fn step(&mut self, obs: &[f64], act: &[f64], prev: crate::model::BatchPrev, next: &mut [f64]) {
+        self.prop.step_after(obs, act, prev, next, &mut self.rng);
     }
 }
 
@@ -107,10 +109,10 @@ impl ClosedLoop for ModelClosedLoop<'_> {
     }
     /// `mean` only: it draws nothing, and each row's prediction is the same whatever rows share
     /// its batch (propagate.rs: chunking and the kernels' orientation do not change a row's
-    /// bits), so the batched path gives the bits [`crate::model::rollout`] gives. Not for a model
-    /// with history, whose rows carry the step before (the per-horizon path passes it).
+    /// bits), so the batched path gives the bits [`crate::model::rollout`] gives. With history,
+    /// each row carries its own step before, as the per-horizon path passes it.
     fn row_stepper(&self, cap: usize) -> Option<Box<dyn RowStepper + '_>> {
-        (self.mode == crate::model::Propagation::Mean && !self.model.norm.history).then(|| {
+        (self.mode == crate::model::Propagation::Mean).then(|| {
             Box::new(MeanStepper {
                 prop: crate::model::Propagator::new(self.model, cap, self.mode),
                 rng: crate::rng::rng(self.seed),
@@ -250,7 +252,10 @@ pub fn prediction_errors(
         model.row_stepper(jobs.cap()).map(|st| (jobs, st))
     };
     let (preds, traj) = match batched {
-        Some((jobs, mut st)) => stream(&ctrl, st.as_mut(), test, ns, &jobs, t_max),
+        Some((jobs, mut st)) => {
+            let history = model.uses_history();
+            stream(&ctrl, st.as_mut(), history, test, ns, &jobs, t_max)
+        }
         None => per_horizon(model, test, ns, t_max),
     };
     let mut horizons: Vec<HorizonError> = ns
@@ -297,22 +302,14 @@ fn per_horizon(
             let mut start = Vec::with_capacity(chunk.len() * o);
             let mut params = Vec::with_capacity(chunk.len() * test.n_params);
             let (mut ps, mut pa) = (vec![], vec![]);
-            let mut act = vec![0.0; a];
+            let (mut act, mut s_prev) = (vec![0.0; a], vec![0.0; o]);
             for &(i, t) in chunk {
                 let st = test.states_of(i);
                 start.extend_from_slice(&st[t * o..(t + 1) * o]);
                 params.extend_from_slice(test.params_of(i));
                 if history {
-                    // The real step before s_t: s_{t-1} and the (clipped) action taken there; at
-                    // t = 0 the reset stands in (s_0, no action), as in training.
-                    let p = t.saturating_sub(1);
-                    ps.extend_from_slice(&st[p * o..(p + 1) * o]);
-                    if t == 0 {
-                        act.fill(0.0);
-                    } else {
-                        ctrl.act(test.params_of(i), &st[p * o..(p + 1) * o], &mut act);
-                        act.iter_mut().for_each(|x| *x = x.clamp(-1.0, 1.0));
-                    }
+                    real_prev(&ctrl, test, i, t, &mut s_prev, &mut act);
+                    ps.extend_from_slice(&s_prev);
                     pa.extend_from_slice(&act);
                 }
             }
@@ -382,11 +379,29 @@ impl Jobs {
     }
 }
 
+/// The real step before start `t` of trajectory `i`, into `ps (obs)` and `pa (act)`: `s_{t-1}`
+/// and the controller's clipped action there; at `t = 0` the reset stands in (`s_0`, no action),
+/// as in training and in [`crate::model::rollout`].
+fn real_prev(ctrl: &Controller, test: &TestTrajectories, i: usize, t: usize, ps: &mut [f64], pa: &mut [f64]) {
+    let (o, st) = (test.obs_dim, test.states_of(i));
+    let p = t.saturating_sub(1);
+    ps.copy_from_slice(&st[p * o..(p + 1) * o]);
+    if t == 0 {
+        pa.fill(0.0);
+    } else {
+        ctrl.act(test.params_of(i), &st[p * o..(p + 1) * o], pa);
+        pa.iter_mut().for_each(|x| *x = x.clamp(-1.0, 1.0));
+    }
+}
+
 /// The batched path: every job of `jobs` streamed through `cap` rows of `st`; returns what
-/// [`per_horizon`] returns, the same bits when the rows are independent.
+/// [`per_horizon`] returns, the same bits when the rows are independent. With `history`, each
+/// row carries its step before: the real one at its start, then its own last step.
+#[allow(clippy::too_many_arguments)]
 fn stream(
     ctrl: &Controller,
     st: &mut dyn RowStepper,
+    history: bool,
     test: &TestTrajectories,
     ns: &[usize],
     jobs: &Jobs,
@@ -421,16 +436,28 @@ fn stream(
     let mut next = vec![0.0; cap * o];
     let mut act = vec![0.0; cap * a];
     let mut params = vec![0.0; cap * np];
+    let (hs, ha) = if history { (cap * o, cap * a) } else { (0, 0) };
+    let (mut ps, mut pa) = (vec![0.0; hs], vec![0.0; ha]);
     // Per row: (job, steps done).
     let mut rows: Vec<(usize, usize)> = Vec::with_capacity(cap);
     let mut queued = 0;
-    let load = |r: usize, j: usize, obs: &mut [f64], params: &mut [f64]| {
+    let load = |r: usize, j: usize, obs: &mut [f64], params: &mut [f64], ps: &mut [f64], pa: &mut [f64]| {
         let (i, t, _) = jobs.list[j];
         obs[r * o..(r + 1) * o].copy_from_slice(&test.states_of(i)[t * o..(t + 1) * o]);
         params[r * np..(r + 1) * np].copy_from_slice(test.params_of(i));
+        if history {
+            real_prev(
+                ctrl,
+                test,
+                i,
+                t,
+                &mut ps[r * o..(r + 1) * o],
+                &mut pa[r * a..(r + 1) * a],
+            );
+        }
     };
     while queued < jobs.list.len().min(cap) {
-        load(queued, queued, &mut obs, &mut params);
+        load(queued, queued, &mut obs, &mut params, &mut ps, &mut pa);
         rows.push((queued, 0));
         queued += 1;
     }
@@ -447,7 +474,13 @@ fn stream(
                         *x = x.clamp(-1.0, 1.0);
                     }
                 });
-            st.step(&obs[..n * o], &act[..n * a], &mut next[..n * o]);
+            let prev = history.then(|| (&ps[..n * o], &pa[..n * a]));
+            st.step(&obs[..n * o], &act[..n * a], prev, &mut next[..n * o]);
+            if history {
+                // Each row's step just taken is its step before the next one.
+                ps[..n * o].copy_from_slice(&obs[..n * o]);
+                pa[..n * a].copy_from_slice(&act[..n * a]);
+            }
             std::mem::swap(&mut obs, &mut next);
             // Record, then refill finished rows from the queue; rows left empty are compacted.
             let mut live = 0;
@@ -468,7 +501,7 @@ fn stream(
                 let keep = if k < h {
                     Some((j, k))
                 } else if queued < jobs.list.len() {
-                    load(r, queued, &mut obs, &mut params);
+                    load(r, queued, &mut obs, &mut params, &mut ps, &mut pa);
                     queued += 1;
                     Some((queued - 1, 0))
                 } else {
@@ -478,6 +511,10 @@ fn stream(
                     if live != r {
                         obs.copy_within(r * o..(r + 1) * o, live * o);
                         params.copy_within(r * np..(r + 1) * np, live * np);
+                        if history {
+                            ps.copy_within(r * o..(r + 1) * o, live * o);
+                            pa.copy_within(r * a..(r + 1) * a, live * a);
+                        }
                     }
                     rows[live] = state;
                     live += 1;
