@@ -374,6 +374,12 @@ generations = 2
             .unwrap(),
     )
     .unwrap();
+    // A finished cell keeps its run's outputs, not its checkpoints (sweep.keep_checkpoints).
+    for e in std::fs::read_dir(out.join("cells")).unwrap() {
+        let run = e.unwrap().path().join("run");
+        assert!(run.join("archive.npz").is_file() && run.join("metrics.jsonl").is_file());
+        assert!(!run.join("checkpoints").exists(), "{}", run.display());
+    }
     let l = &r["full_loop"];
     assert_eq!(l["real_evaluations"].as_array().unwrap().len(), 2, "{l}");
     assert!(!l["archive_bd"].as_array().unwrap().is_empty());
@@ -385,6 +391,59 @@ generations = 2
             "{key}: {l}"
         );
     }
+}
+
+#[test]
+fn keep_checkpoints_keeps_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let text = r#"
+seed = 3
+[model]
+members = 2
+hidden = [16, 16]
+max_epochs = 3
+[ns]
+mu = 8
+lambda = 16
+generations = 2
+k = 4
+[loop]
+iterations = 1
+[sweep]
+envs = ["redundant_arm_no_walls"]
+inits = ["random-actions"]
+episodes = [2]
+full_loop = true
+keep_checkpoints = true
+[sweep.test]
+n = 5
+generations = 2
+"#;
+    let cfg = write_cfg(t, "keep.toml", text);
+    let out = t.join("k");
+    sweep_and_report(&cfg, &out, &[]);
+    let run = out.join("cells/redundant_arm_no_walls-random-actions-e2-r0/run");
+    assert!(
+        run.join("checkpoints/evaluated.log").is_file(),
+        "{}",
+        run.display()
+    );
+    let bad = write_cfg(
+        t,
+        "bad.toml",
+        &text.replace("keep_checkpoints = true", "keep_checkpoints = 1"),
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_mbns"))
+        .args(["sweep", "-q"])
+        .arg(&bad)
+        .arg("--out")
+        .arg(t.join("b"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("sweep.keep_checkpoints"), "{err}");
 }
 
 #[test]

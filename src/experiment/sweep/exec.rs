@@ -130,6 +130,14 @@ pub fn run(
         let folder = p.parent().unwrap_or(dir);
         std::fs::create_dir_all(folder).map_err(|e| Error::io(folder, e))?;
         write_json(&p, &r)?;
+        if !sw.keep_checkpoints {
+            // The result is on disk: the run is finished and never resumed again, and its
+            // checkpoints (two iterations' state) are most of the cell's folder.
+            let ck = dir.join("cells").join(&c.id).join("run").join("checkpoints");
+            if ck.exists() {
+                std::fs::remove_dir_all(&ck).map_err(|e| Error::io(&ck, e))?;
+            }
+        }
         progress.cell(&r);
         Ok(())
     };

@@ -13,6 +13,7 @@
 //! episodes = [5, 10, 15, 20]    # budgets
 //! repetitions = 10              # a count
 //! full_loop = false             # true: the whole `mbns run` loop per cell
+//! keep_checkpoints = false      # true: keep finished cells' run/checkpoints/
 //! bins = 40                     # histogram bins of the stored data summaries
 //! "model.hidden" = [[200, 200], [500, 500]]   # any other config key: a list of values
 //! [sweep.test]

@@ -8,13 +8,14 @@ use crate::experiment::config::{Method, RunConfig, apply_sets, own_init_options,
 use crate::{Error, Result};
 
 /// Keys of `[sweep]` with a meaning of their own; any other key is a swept config key.
-const OWN_KEYS: [&str; 8] = [
+const OWN_KEYS: [&str; 9] = [
     "envs",
     "methods",
     "inits",
     "episodes",
     "repetitions",
     "full_loop",
+    "keep_checkpoints",
     "bins",
     "test",
 ];
@@ -90,6 +91,9 @@ pub struct Sweep {
     pub extras: Vec<(String, Vec<toml::Value>)>,
     /// Run the whole model-based NS loop in each cell.
     pub full_loop: bool,
+    /// Keep each finished cell's `run/checkpoints/` (default false: a cell with its
+    /// `result.json` is never resumed, and its checkpoints are most of its folder).
+    pub keep_checkpoints: bool,
     /// Histogram bins of the data summaries stored per cell.
     pub bins: usize,
     pub test: TestSpec,
@@ -256,6 +260,12 @@ impl Sweep {
                 .as_bool()
                 .ok_or_else(|| Error::invalid("sweep.full_loop", "must be true or false"))?,
         };
+        let keep_checkpoints = match get("keep_checkpoints") {
+            None => false,
+            Some(v) => v
+                .as_bool()
+                .ok_or_else(|| Error::invalid("sweep.keep_checkpoints", "must be true or false"))?,
+        };
         let bins = get("bins").map_or(Ok(40), |v| count("sweep.bins", v))?;
 
         // Test trajectories.
@@ -362,6 +372,7 @@ impl Sweep {
             methods,
             extras,
             full_loop,
+            keep_checkpoints,
             bins,
             test,
             test_ids: BTreeMap::new(),
