@@ -319,11 +319,7 @@ fn emit_slurm_writes_an_array_script() {
     assert!(script.contains(&format!("MBNS='{}'", c.display())), "{script}");
 }
 
-#[test]
-fn full_loop_sweep_reports_coverage_and_archives() {
-    let tmp = tempfile::tempdir().unwrap();
-    let t = tmp.path();
-    let text = r#"
+const FULL_LOOP: &str = r#"
 seed = 2
 [model]
 members = 2
@@ -350,6 +346,12 @@ full_loop = true
 n = 5
 generations = 2
 "#;
+
+#[test]
+fn full_loop_sweep_reports_coverage_and_archives() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let text = FULL_LOOP;
     // The base's fixed test set is relative to the sweep file.
     let sub = t.join("a/b");
     std::fs::create_dir_all(&sub).unwrap();
@@ -397,46 +399,29 @@ generations = 2
 fn keep_checkpoints_keeps_them() {
     let tmp = tempfile::tempdir().unwrap();
     let t = tmp.path();
-    let text = r#"
-seed = 3
-[model]
-members = 2
-hidden = [16, 16]
-max_epochs = 3
-[ns]
-mu = 8
-lambda = 16
-generations = 2
-k = 4
-[loop]
-iterations = 1
-[sweep]
-envs = ["redundant_arm_no_walls"]
-inits = ["random-actions"]
-episodes = [2]
-full_loop = true
-keep_checkpoints = true
-[sweep.test]
-n = 5
-generations = 2
-"#;
-    let cfg = write_cfg(t, "keep.toml", text);
+    let text = FULL_LOOP
+        .replace(
+            "test = \"../../archives/redundant_arm_no_walls/archive.npz\"\n",
+            "",
+        )
+        .replace(
+            "inits = [\"random-actions\", \"random-policies\"]",
+            "inits = [\"random-actions\"]",
+        )
+        .replace("repetitions = 2", "repetitions = 1");
+    let keep = text.replace("full_loop = true", "full_loop = true\nkeep_checkpoints = true");
     let out = t.join("k");
-    sweep_and_report(&cfg, &out, &[]);
+    sweep_and_report(&write_cfg(t, "keep.toml", &keep), &out, &[]);
     let run = out.join("cells/redundant_arm_no_walls-random-actions-e2-r0/run");
     assert!(
         run.join("checkpoints/evaluated.log").is_file(),
         "{}",
         run.display()
     );
-    let bad = write_cfg(
-        t,
-        "bad.toml",
-        &text.replace("keep_checkpoints = true", "keep_checkpoints = 1"),
-    );
+    let bad = text.replace("full_loop = true", "full_loop = true\nkeep_checkpoints = 1");
     let o = Command::new(env!("CARGO_BIN_EXE_mbns"))
         .args(["sweep", "-q"])
-        .arg(&bad)
+        .arg(write_cfg(t, "bad.toml", &bad))
         .arg("--out")
         .arg(t.join("b"))
         .output()
@@ -444,6 +429,7 @@ generations = 2
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("sweep.keep_checkpoints"), "{err}");
+    assert!(!t.join("b").exists(), "a refused sweep creates nothing");
 }
 
 #[test]
