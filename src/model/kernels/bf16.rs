@@ -14,9 +14,10 @@
 //! caller's (unpadded) `C`, with an optional bias + ReLU applied to each tile while it is in L1.
 //!
 //! Two paths: AMX tiles (`tdpbf16ps`, 2 × 2 tiles of 16 × 16 per block) where the CPU and OS
-//! allow it, else a portable loop. Both see the same bf16 inputs; they differ only in the order
-//! of the f32 additions (AMX adds each 32-long dot product of a tile step as one), so results are
-//! deterministic per CPU and independent of the thread count.
+//! allow it, else the panels widened to f32 and multiplied by faer's f32 kernels. Both see the
+//! same bf16 inputs; they differ only in the order of the f32 additions (AMX adds each 32-long
+//! dot product of a tile step as one), so results are deterministic per CPU and independent of
+//! the thread count.
 
 use crate::model::simd::simd_fn;
 
@@ -312,7 +313,8 @@ fn as_words_mut(h: &mut [u16]) -> &mut [u32] {
 pub enum Bf16Path {
     /// AMX-BF16 tiles.
     Amx,
-    /// Plain loops (f32 products of bf16 values, summed in `k` order).
+    /// The bf16 operands widened to f32 and multiplied on faer (exact products, summed in
+    /// `k` order).
     Portable,
 }
 
@@ -332,12 +334,17 @@ pub fn force_path(path: Option<Bf16Path>) {
 }
 
 impl Bf16Path {
-    /// The best path this CPU and OS allow (unless [`force_path`] chose one).
+    /// The best path this CPU and OS allow, unless [`force_path`] chose one or the environment
+    /// variable `MBNS_BF16=portable` asks for the portable path (to measure or check it on a
+    /// CPU with AMX).
     pub fn detect() -> Self {
         match FORCED.load(std::sync::atomic::Ordering::SeqCst) {
             1 => return Self::Portable,
             2 => return Self::Amx,
             _ => {}
+        }
+        if std::env::var_os("MBNS_BF16").is_some_and(|v| v == "portable") {
+            return Self::Portable;
         }
         if super::amx::available() {
             Self::Amx
@@ -439,32 +446,96 @@ pub fn gemm_into(
     }
 }
 
-simd_fn! {
+thread_local! {
+    /// The widened operands of [`gemm_portable`], per thread.
+    static WIDE: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// The portable path: both panels widened to f32 (exact: a bf16 is an f32 with a shorter
+/// mantissa), then one f32 matmul on faer, whose products of two bf16 values are exact, so each
+/// output is the bf16 operands' dot product summed in `k` order with f32 roundings, at the f32
+/// kernels' speed (its former plain loops ran 8× slower than f32 on this project's CPUs: a CPU
+/// without AMX asking for bf16 no longer pays for it).
 fn gemm_portable(a: &[u16], b: &[u32], c: &mut [f32], s: &Shape, e: Epilogue, panel: Option<&mut [u16]>) {
-    let mut panel = panel;
-    let kt = s.k / 32;
-    for i in 0..s.rows {
-        let ai = &a[(i / 16) * kt * TA + (i % 16) * 32..];
-        for jt in 0..s.cols.div_ceil(16) {
-            let mut acc = [0.0f32; 16];
-            let bj = &b[jt * kt * TB..];
-            for t in 0..kt {
-                let (ar, bt) = (&ai[t * TA..t * TA + 32], &bj[t * TB..t * TB + TB]);
-                for q in 0..16 {
-                    let (x0, x1) = (from_bf16(ar[2 * q]), from_bf16(ar[2 * q + 1]));
-                    for (o, &w) in acc.iter_mut().zip(&bt[q * 16..q * 16 + 16]) {
-                        *o += x0 * from_bf16(w as u16) + x1 * from_bf16((w >> 16) as u16);
-                    }
-                }
+    let (rows, cols, k) = (s.rows, s.cols, s.k);
+    WIDE.with_borrow_mut(|(fa, fb)| {
+        fa.resize(rows * k, 0.0);
+        fb.resize(k * cols, 0.0);
+        widen_a(a, rows, k, fa);
+        widen_b(b, k, cols, fb);
+        // Cᵀ as a column-major view: faer 0.24.4's `from_row_major_slice_with_stride_mut`
+        // builds a column-major view with the row stride as its column stride (wrong results,
+        // writes past the slice), so the row-major C is made by transposing.
+        let ct = faer::MatMut::from_column_major_slice_with_stride_mut(
+            &mut c[..(rows - 1) * s.ldc + cols],
+            cols,
+            rows,
+            s.ldc,
+        );
+        faer::linalg::matmul::matmul(
+            ct.transpose_mut(),
+            faer::Accum::Replace,
+            faer::MatRef::from_row_major_slice(&fa[..rows * k], rows, k),
+            faer::MatRef::from_row_major_slice(&fb[..k * cols], k, cols),
+            1.0f32,
+            faer::Par::Seq,
+        );
+    });
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: AVX is present (checked). faer's AVX-512 kernels return with the upper
+        // register halves dirty, which would slow every later SSE instruction.
+        unsafe { std::arch::x86_64::_mm256_zeroupper() }
+    }
+    finish_portable(c, s, e, panel);
+}
+
+simd_fn! {
+/// Rows `..rows` of an A panel `(_ × k)` as a row-major `rows × k` f32 matrix.
+fn widen_a(a: &[u16], rows: usize, k: usize, dst: &mut [f32]) {
+    for i in 0..rows {
+        let d = &mut dst[i * k..(i + 1) * k];
+        for (t, dt) in d.chunks_exact_mut(32).enumerate() {
+            let src = &a[a_index(k, i, t * 32)..][..32];
+            for (x, &h) in dt.iter_mut().zip(src) {
+                *x = from_bf16(h);
             }
-            let j0 = jt * 16;
-            let w = (s.cols - j0).min(16);
-            let row = &mut c[i * s.ldc + j0..][..w];
-            row.copy_from_slice(&acc[..w]);
-            epilogue(row, e, j0);
-            if let Some(p) = panel.as_deref_mut() {
-                for (q, &v) in row.iter().enumerate() {
-                    p[a_index(s.n, i, j0 + q)] = to_bf16(v);
+        }
+    }
+}
+}
+
+simd_fn! {
+/// Columns `..cols` of a B panel `(k × _)` as a row-major `k × cols` f32 matrix.
+fn widen_b(b: &[u32], k: usize, cols: usize, dst: &mut [f32]) {
+    for p in 0..k / 2 {
+        let (lo, hi) = dst[2 * p * cols..(2 * p + 2) * cols].split_at_mut(cols);
+        for j0 in (0..cols).step_by(16) {
+            let w = (cols - j0).min(16);
+            let src = &b[b_index(k, p, j0)..][..w];
+            for ((l, h), &v) in lo[j0..j0 + w].iter_mut().zip(&mut hi[j0..j0 + w]).zip(src) {
+                *l = from_bf16(v as u16);
+                *h = from_bf16((v >> 16) as u16);
+            }
+        }
+    }
+}
+}
+
+simd_fn! {
+/// The epilogue of the portable path on the stored rows, and their bf16 copy into `panel`.
+fn finish_portable(c: &mut [f32], s: &Shape, e: Epilogue, panel: Option<&mut [u16]>) {
+    let mut panel = panel;
+    for i in 0..s.rows {
+        let row = &mut c[i * s.ldc..i * s.ldc + s.cols];
+        epilogue(row, e, 0);
+        if let Some(p) = panel.as_deref_mut() {
+            // 32 depths of a row are contiguous in a panel tile.
+            for c0 in (0..s.cols).step_by(32) {
+                let w = (s.cols - c0).min(32);
+                let dst = &mut p[a_index(s.n, i, c0)..][..w];
+                for (d, &v) in dst.iter_mut().zip(&row[c0..c0 + w]) {
+                    *d = to_bf16(v);
                 }
             }
         }
