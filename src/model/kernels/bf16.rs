@@ -465,7 +465,8 @@ fn gemm_portable(a: &[u16], b: &[u32], c: &mut [f32], s: &Shape, e: Epilogue, pa
         widen_b(b, k, cols, fb);
         // Cᵀ as a column-major view: faer 0.24.4's `from_row_major_slice_with_stride_mut`
         // builds a column-major view with the row stride as its column stride (wrong results,
-        // writes past the slice), so the row-major C is made by transposing.
+        // writes past the slice; faer-rs pull request #267, open), so the row-major C is made
+        // by transposing.
         let ct = faer::MatMut::from_column_major_slice_with_stride_mut(
             &mut c[..(rows - 1) * s.ldc + cols],
             cols,
