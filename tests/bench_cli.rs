@@ -1,5 +1,5 @@
-//! `mbns bench env --json`: every figure the README's speed table quotes is printed, named as
-//! documented, finite and positive.
+//! `mbns bench --json`: every `env` figure the README's speed table quotes is printed, named as
+//! documented, finite and positive; `train` names the kernel path it ran.
 
 use std::process::Command;
 
@@ -28,4 +28,44 @@ fn bench_env_prints_every_figure() {
     ] {
         assert!(names.iter().any(|n| n == want), "{want} missing from {names:?}");
     }
+}
+
+/// `mbns bench train --json`: the kernel path it names is the one the library dispatches to, for
+/// each precision, and `MBNS_BF16=portable` selects the portable bf16 path.
+#[test]
+fn bench_train_names_the_dispatched_path() {
+    let run = |precision: &str, portable: bool| -> (String, f64) {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_mbns"));
+        c.args([
+            "bench",
+            "train",
+            "--json",
+            "--quiet",
+            "--repeats",
+            "1",
+            "--precision",
+            precision,
+        ]);
+        // Otherwise the child inherits this process's environment, as `kernel_name` below reads it.
+        if portable {
+            c.env("MBNS_BF16", "portable");
+        }
+        let o = c.output().expect("run mbns");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let (mut kernel, mut step) = (String::new(), f64::NAN);
+        for line in String::from_utf8(o.stdout).expect("utf-8").lines() {
+            let v: serde_json::Value = serde_json::from_str(line).expect("JSON line");
+            match v["name"].as_str() {
+                Some("kernel") => kernel = v["value"].as_str().expect("path").to_string(),
+                Some("redundant_arm.train_step_ms") => step = v["value"].as_f64().expect("ms"),
+                _ => {}
+            }
+        }
+        assert!(step.is_finite() && step > 0.0, "{precision}: step {step}");
+        (kernel, step)
+    };
+    use mbns::model::Precision;
+    assert_eq!(run("f32", false).0, Precision::F32.kernel_name());
+    assert_eq!(run("bf16", false).0, Precision::Bf16.kernel_name());
+    assert_eq!(run("bf16", true).0, "bf16_portable");
 }
