@@ -213,17 +213,7 @@ impl Ensemble {
     }
 }
 
-/// Clears the upper halves of the vector registers after a faer matmul: its AVX-512 kernels
-/// return with them dirty, which makes every later SSE instruction (libm, scalar code) pay a
-/// state-transition penalty.
-#[inline(always)]
-pub(crate) fn zeroupper() {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: the instruction exists on every CPU with AVX, checked just above.
-        unsafe { std::arch::x86_64::_mm256_zeroupper() }
-    }
-}
+pub(crate) use super::simd::zeroupper;
 
 /// Row-major view `(rows × cols)` of a slice with row stride `cols`.
 #[inline]

@@ -43,6 +43,18 @@ macro_rules! simd_fn {
 
 pub(crate) use simd_fn;
 
+/// Clears the upper halves of the vector registers after a faer matmul: its AVX-512 kernels
+/// return with them dirty, which makes every later SSE instruction (libm, scalar code) pay a
+/// state-transition penalty.
+#[inline(always)]
+pub(crate) fn zeroupper() {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the instruction exists on every CPU with AVX, checked just above.
+        unsafe { std::arch::x86_64::_mm256_zeroupper() }
+    }
+}
+
 /// `exp(x)` in f32 (Cephes `expf`, relative error ~1e-7), branch-free so that it vectorises.
 /// Inputs are clamped to `[-87.3, 88.7]`.
 #[inline(always)]

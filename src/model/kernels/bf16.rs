@@ -482,12 +482,7 @@ fn gemm_portable(a: &[u16], b: &[u32], c: &mut [f32], s: &Shape, e: Epilogue, pa
             faer::Par::Seq,
         );
     });
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: AVX is present (checked). faer's AVX-512 kernels return with the upper
-        // register halves dirty, which would slow every later SSE instruction.
-        unsafe { std::arch::x86_64::_mm256_zeroupper() }
-    }
+    crate::model::simd::zeroupper();
     finish_portable(c, s, e, panel);
 }
 
