@@ -187,6 +187,11 @@ fn every_bf16_path_matches_f32_and_is_deterministic() {
         let (m2, f2) = train_and_roll(&d, &cfg, 2);
         assert!(m1.net.params == m2.net.params, "{path:?}: weights differ");
         assert_eq!(m1.summary, m2.summary);
+        assert_eq!(
+            m1.summary.kernel,
+            path.name(),
+            "the summary names the path it trained on"
+        );
         assert_eq!(f1, f2, "{path:?}: rollouts differ");
         assert!(f1.iter().all(|v| v.is_finite()));
     }

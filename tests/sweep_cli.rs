@@ -473,3 +473,85 @@ fn killed_sweep_resumes_to_the_same_results() {
         "killed after {done} of 8 cells"
     );
 }
+
+/// Each model cell records the matmul path its model was trained on, and `report` warns (in
+/// report.md and on stderr, `--quiet` or not) when the cells ran on more than one bf16 path,
+/// whose sums differ; f32 paths give the same bits and draw no warning.
+#[test]
+fn cells_record_their_kernel_and_report_warns_on_mixed_bf16_paths() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let text = GRID
+        .replace("repetitions = 2", "repetitions = 1")
+        .replace("\"model.hidden\" = [[16, 16], [24, 24]]\n", "");
+    let cfg = write_cfg(t, "grid.toml", &text);
+    let out = t.join("k");
+    sweep_and_report(&cfg, &out, &[]);
+    let mut results: Vec<PathBuf> = std::fs::read_dir(out.join("cells"))
+        .unwrap()
+        .map(|e| e.unwrap().path().join("result.json"))
+        .collect();
+    results.sort();
+    assert_eq!(results.len(), 4);
+    for r in &results {
+        let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(r).unwrap()).unwrap();
+        let k = j["kernel"]
+            .as_str()
+            .unwrap_or_else(|| panic!("{}: no kernel", r.display()));
+        assert!(k.starts_with("faer_f32_"), "{}: {k}", r.display());
+    }
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(!md.contains("Warning"), "{md}");
+
+    // Two cells as if they had run on other machines: one with AMX, one without.
+    for (r, k) in results.iter().zip(["bf16_amx", "bf16_portable", "bf16_portable"]) {
+        let mut j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(r).unwrap()).unwrap();
+        j["kernel"] = serde_json::Value::from(k);
+        std::fs::write(r, serde_json::to_string_pretty(&j).unwrap()).unwrap();
+    }
+    let o = mbns(&["report", s(&out), "--quiet", "--no-plots"]);
+    ok(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    let want = "different bf16 kernel paths (bf16_amx: 1 cell, bf16_portable: 2 cells)";
+    assert!(err.starts_with("warning: ") && err.contains(want), "{err}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains(&format!("> **Warning:** the cells were trained on {want}")),
+        "{md}"
+    );
+    // The tables are unchanged by the note.
+    assert!(
+        md.contains("| budget | horizon | random-actions | rarph |"),
+        "{md}"
+    );
+}
+
+/// `run` says when bf16 will run widened to f32 (no AMX, or `MBNS_BF16=portable`), and stays
+/// silent about it in f32 and with `--quiet`.
+#[test]
+fn bf16_without_amx_is_noted() {
+    let tmp = tempfile::tempdir().unwrap();
+    let t = tmp.path();
+    let cfg = write_cfg(
+        t,
+        "run.toml",
+        "seed = 3\n[init]\nmethod = \"random-actions\"\nepisodes = 3\n[model]\nmembers = 2\n\
+         hidden = [8, 8]\nmax_epochs = 2\n[ns]\nmu = 8\nlambda = 16\ngenerations = 2\nk = 4\n\
+         [loop]\niterations = 1\nn_transfer = 4\n",
+    );
+    let note = "runs on bf16_portable here (no AMX)";
+    let run = |name: &str, extra: &[&str]| {
+        let out = t.join(name);
+        let mut args = vec!["run", s(&cfg), "--out", s(&out)];
+        args.extend_from_slice(extra);
+        let o = common::mbns_env(&args, &[("MBNS_BF16", "portable")]);
+        ok(&o);
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let err = run("bf16", &["--set", "model.precision=bf16"]);
+    assert!(err.contains(note), "{err}");
+    let err = run("f32", &[]);
+    assert!(!err.contains(note), "{err}");
+    let err = run("bf16q", &["--set", "model.precision=bf16", "--quiet"]);
+    assert!(!err.contains(note), "{err}");
+}

@@ -145,6 +145,18 @@ pub(crate) fn parse_opts<T: serde::de::DeserializeOwned>(section: &str, opts: &[
     })
 }
 
+/// A one-line note on stderr when bf16 was asked for and this CPU has no AMX: bf16 then runs
+/// widened to f32 (`bf16_portable`), slower than f32 and with sums in another order than
+/// `bf16_amx`'s, so its numbers are not those of an AMX machine.
+pub(crate) fn note_bf16_path(bf16: bool, quiet: bool) {
+    use crate::model::kernels::bf16::Bf16Path;
+    if bf16 && !quiet && Bf16Path::detect() == Bf16Path::Portable {
+        eprintln!(
+            "note: model.precision = \"bf16\" runs on bf16_portable here (no AMX): slower than f32 on this CPU, and its numbers differ from bf16_amx's"
+        );
+    }
+}
+
 /// Checks, before any work, that an output file can be written: an existing path must be a
 /// regular file (never a device, FIFO or socket, which the rename would replace) and its folder
 /// must exist.

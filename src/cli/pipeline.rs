@@ -54,6 +54,7 @@ pub fn train(a: TrainArgs, quiet: bool) -> Result<()> {
     }
     let cfg: TrainConfig = parse_opts("model", &a.opts)?;
     let cfg = cfg.check()?;
+    super::note_bf16_path(cfg.precision == crate::model::Precision::Bf16, quiet);
     let bar = progress::spinner(quiet, "training");
     let model = crate::model::train(&d, env.name(), &cfg, a.seed, None, &mut |e| {
         bar.set_message(format!(
@@ -66,13 +67,14 @@ pub fn train(a: TrainArgs, quiet: bool) -> Result<()> {
     if !quiet {
         let s = &model.summary;
         eprintln!(
-            "{} transitions ({} train / {} holdout), {} epochs, {} steps, holdout loss {:.4} → {}",
+            "{} transitions ({} train / {} holdout), {} epochs, {} steps, holdout loss {:.4}, on {} → {}",
             s.n_transitions,
             s.n_train,
             s.n_holdout,
             s.epochs,
             s.steps,
             s.holdout_loss,
+            s.kernel,
             a.out.display()
         );
     }
@@ -362,6 +364,7 @@ pub fn run(a: RunArgs, quiet: bool) -> Result<()> {
     }
     // Everything is checked before anything is written.
     let checked = cfg.check()?;
+    super::note_bf16_path(cfg.model.precision == crate::model::Precision::Bf16, quiet);
     if !resume && cfg == RunConfig::default() {
         eprintln!(
             "note: {} sets nothing: running the study's default configuration (mbns run --print-config shows it)",

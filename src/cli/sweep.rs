@@ -104,6 +104,11 @@ pub fn sweep(a: SweepArgs, quiet: bool) -> Result<()> {
         );
         return Ok(());
     }
+    let bf16 = sw.cells.iter().any(|c| {
+        sw.cell_config(c)
+            .is_ok_and(|k| k.cfg.model.precision == crate::model::Precision::Bf16)
+    });
+    super::note_bf16_path(bf16, quiet);
     let bar = Bar {
         bar: progress::bar(quiet, 0, "sweep"),
         quiet,
@@ -131,6 +136,9 @@ pub fn sweep(a: SweepArgs, quiet: bool) -> Result<()> {
 
 pub fn report(a: ReportArgs, quiet: bool) -> Result<()> {
     let o = report::report(&a.dir, !a.no_plots)?;
+    for w in &o.warnings {
+        eprintln!("warning: {w}");
+    }
     if !quiet {
         eprintln!("{} of {} cells → {} files:", o.cells, o.expected, o.files.len());
         for f in &o.files {

@@ -284,6 +284,11 @@ pub struct TrainSummary {
     /// Holdout loss of each attempt's weights, in order (`holdout_loss` is the kept one's).
     #[serde(default)]
     pub attempt_holdout_losses: Vec<f64>,
+    /// The matmul path the training ran on ([`Precision::kernel_name`], e.g. `faer_f32_avx2`,
+    /// `bf16_amx`); empty in files written before it was recorded. The f32 paths give the same
+    /// bits; the bf16 paths sum in different orders, so their weights differ.
+    #[serde(default)]
+    pub kernel: String,
 }
 
 fn one() -> usize {
@@ -657,6 +662,7 @@ pub fn train(
             kept_attempt: k,
             attempt_seed: attempt_seed(seed, k),
             attempt_holdout_losses: losses,
+            kernel: cfg.precision.kernel_name(),
         },
     })
 }
@@ -857,6 +863,11 @@ mod tests {
         let s = &m.summary;
         assert!(s.holdout_loss < 0.0, "{s:?}");
         assert_eq!(s.attempts, s.kept_attempt + 1);
+        assert_eq!(
+            s.kernel,
+            Precision::F32.kernel_name(),
+            "the matmul path is recorded"
+        );
         assert_eq!(s.attempt_holdout_losses.last(), Some(&s.holdout_loss));
         assert!(
             s.attempt_holdout_losses[..s.kept_attempt]

@@ -149,6 +149,7 @@ pub fn random_model(obs_dim: usize, act_dim: usize, cfg: &TrainConfig) -> Ensemb
             kept_attempt: 0,
             attempt_seed: 7,
             attempt_holdout_losses: vec![],
+            kernel: cfg.precision.kernel_name(),
         },
     }
 }

@@ -38,6 +38,33 @@ pub struct ReportOutcome {
     pub expected: usize,
     /// Every file written.
     pub files: Vec<PathBuf>,
+    /// What the caller should tell the user (also written into `report.md`).
+    pub warnings: Vec<String>,
+}
+
+/// A warning when the model cells were trained on more than one bf16 kernel path.
+///
+/// The f32 paths (faer on AVX2 or AVX-512) give the same bits, so a grid split over unlike CPUs
+/// in f32 is one grid. The bf16 paths (AMX tiles, or operands widened to f32 on other CPUs) sum
+/// in different orders: a grid whose cells ran on both mixes two sets of numbers.
+pub fn kernel_warning(cells: &[CellResult]) -> Option<String> {
+    let mut bf16: BTreeMap<&str, usize> = BTreeMap::new();
+    for c in cells.iter().filter(|c| c.kernel.starts_with("bf16_")) {
+        *bf16.entry(c.kernel.as_str()).or_default() += 1;
+    }
+    if bf16.len() < 2 {
+        return None;
+    }
+    let counts: Vec<String> = bf16
+        .iter()
+        .map(|(k, n)| format!("{k}: {n} cell{}", if *n == 1 { "" } else { "s" }))
+        .collect();
+    Some(format!(
+        "the cells were trained on different bf16 kernel paths ({}); these sum in different \
+         orders, so each cell's numbers depend on the CPU it ran on (run the grid on one kind of \
+         CPU, or in f32, to compare cells bit for bit)",
+        counts.join(", ")
+    ))
 }
 
 /// Reads `DIR/sweep.json` and every `DIR/cells/*/result.json`, sorted by cell index.
@@ -639,6 +666,13 @@ pub fn report(dir: &Path, with_plots: bool) -> Result<ReportOutcome> {
         return Err(Error::bad_file(dir, "no finished cells (cells/*/result.json)"));
     }
     let eff = efficiency::efficiency(&info, &cells);
+    let warnings: Vec<String> = kernel_warning(&cells).into_iter().collect();
+    let mut md = report_md(&info, &cells);
+    for w in &warnings {
+        // After the first paragraph (the grid's description), before the tables.
+        let at = md.find("\n\n").map_or(md.len(), |i| i + 2);
+        md.insert_str(at, &format!("> **Warning:** {w}.\n\n"));
+    }
     let stage = tempfile::Builder::new()
         .prefix(".report-")
         .tempdir_in(dir)
@@ -646,10 +680,7 @@ pub fn report(dir: &Path, with_plots: bool) -> Result<ReportOutcome> {
     let sd = stage.path();
     let mut texts = vec![
         ("results.csv", results_csv(&info, &cells)),
-        (
-            "report.md",
-            report_md(&info, &cells) + &efficiency::efficiency_md(&info, &eff),
-        ),
+        ("report.md", md + &efficiency::efficiency_md(&info, &eff)),
     ];
     if !eff.is_empty() {
         texts.push(("efficiency.csv", efficiency::efficiency_csv(&info, &eff)));
@@ -693,6 +724,7 @@ pub fn report(dir: &Path, with_plots: bool) -> Result<ReportOutcome> {
         cells: cells.len(),
         expected: info.cells,
         files,
+        warnings,
     })
 }
 

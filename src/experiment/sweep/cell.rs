@@ -183,6 +183,7 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: Option<&TestTrajector
             train_seconds: 0.0,
             eval_seconds: 0.0,
             identity: cell_identity(sw, cell)?,
+            kernel: String::new(),
         });
     };
     let mut obs = CellObserver {
@@ -272,5 +273,6 @@ pub fn run_cell(sw: &Sweep, cell: &Cell, dir: &Path, test: Option<&TestTrajector
         train_seconds,
         eval_seconds,
         identity: cell_identity(sw, cell)?,
+        kernel: s.kernel.clone(),
     })
 }

@@ -111,6 +111,10 @@ pub struct CellResult {
     /// matches the sweep (its base configuration, mbns or the environment changed) is rerun.
     #[serde(default)]
     pub identity: String,
+    /// The matmul path the cell's model was trained on (`TrainSummary::kernel`); empty for a
+    /// model-free cell and in results written before it was recorded.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub kernel: String,
 }
 
 fn one() -> usize {
