@@ -78,9 +78,9 @@ fn an_arm_cell_reproduces_the_committed_results() {
     cell_matches_the_committed_results("redundant_arm", "random-policies", 5);
 }
 
-/// A ball-in-cup cell (1 500 transitions, 48 epochs): about a minute on 2 cores.
+/// A ball-in-cup cell (1 500 transitions, 48 epochs; environment revision 2): about 25 s on 2
+/// cores.
 #[test]
-#[ignore = "about a minute on 2 cores: cargo test --release --test paper_grid -- --ignored"]
 fn a_ball_in_cup_cell_reproduces_the_committed_results() {
     cell_matches_the_committed_results("ball_in_cup", "random-policies", 5);
 }

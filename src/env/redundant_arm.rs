@@ -1234,25 +1234,35 @@ mod speed {
                 cpu.map_or(f64::NAN, |c| steps as f64 / c),
                 steps as f64 / episodes as f64
             );
-            // Same without the controller: held random actions, every episode to the end.
+            // Same without the controller: held random actions, every episode to the end, with
+            // the dispatched step and with the baseline build of it (same actions), to tell which
+            // build fits this CPU.
             let mut ep = env.arm_episode();
-            let mut obs = [0.0; 22];
-            let (mut steps, cpu0) = (0usize, thread_cpu_seconds().unwrap_or(f64::NAN));
-            for _ in 0..2000 {
-                ep.reset(&mut obs);
-                let a: Vec<f64> = (0..20).map(|_| rng.random_range(-0.05..0.05)).collect();
-                loop {
-                    steps += 1;
-                    if ep.step(&a, &mut obs) {
-                        break;
+            type Step = fn(&mut ArmEpisode, &[f64], &mut [f64]) -> bool;
+            let builds: [(&str, Step); 2] = [
+                ("dispatched", |e, a, o| e.step(a, o)),
+                ("baseline build", |e, a, o| e.step_portable(a, o)),
+            ];
+            for (name, step) in builds {
+                let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
+                let mut obs = [0.0; 22];
+                let (mut steps, cpu0) = (0usize, thread_cpu_seconds().unwrap_or(f64::NAN));
+                for _ in 0..2000 {
+                    ep.reset(&mut obs);
+                    let a: Vec<f64> = (0..20).map(|_| rng.random_range(-0.05..0.05)).collect();
+                    loop {
+                        steps += 1;
+                        if step(&mut ep, &a, &mut obs) {
+                            break;
+                        }
                     }
                 }
+                let cpu = thread_cpu_seconds().unwrap_or(f64::NAN) - cpu0;
+                println!(
+                    "  env only, held random actions, {name}: {:.0} steps per CPU second",
+                    steps as f64 / cpu
+                );
             }
-            let cpu = thread_cpu_seconds().unwrap_or(f64::NAN) - cpu0;
-            println!(
-                "  env only, held random actions: {:.0} steps per CPU second",
-                steps as f64 / cpu
-            );
         }
     }
 }
