@@ -550,9 +550,10 @@ fn a_particle_rollout_depends_only_on_its_index_and_seed() {
             &mut full,
             None,
         );
-        // 130 crosses a block boundary; the first 40 rows take the row-major path alone and
-        // the feature-major path in the full batch.
-        for k in [130, 40] {
+        // 130 crosses a block boundary (8 or 96 rows, by the CPU's f32 kernel); 5 rows take
+        // the row-major path alone and the feature-major path in the full batch, and with
+        // 96-row blocks so do 40.
+        for k in [130, 40, 5] {
             let mut part = vec![0.0; k * O];
             rollout(
                 &model,
@@ -579,14 +580,15 @@ fn a_particle_rollout_depends_only_on_its_index_and_seed() {
         &mut full,
         None,
     );
-    let mut part = vec![0.0; 40 * O];
-    let k = 40;
-    rollout(
-        &model,
-        &RolloutSpec::new(&ctrl, &params[..k * ctrl.n_params()], &init[..k * O], h)
-            .with_mode(Propagation::Mean, 0),
-        &mut part,
-        None,
-    );
-    assert!(part == full[..k * O], "mean");
+    for k in [40, 5] {
+        let mut part = vec![0.0; k * O];
+        rollout(
+            &model,
+            &RolloutSpec::new(&ctrl, &params[..k * ctrl.n_params()], &init[..k * O], h)
+                .with_mode(Propagation::Mean, 0),
+            &mut part,
+            None,
+        );
+        assert!(part == full[..k * O], "mean {k}");
+    }
 }

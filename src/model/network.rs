@@ -68,7 +68,7 @@ impl std::str::FromStr for Precision {
 }
 
 /// The widest f32 instruction set faer's run-time dispatch finds on this CPU.
-fn f32_isa() -> &'static str {
+pub(crate) fn f32_isa() -> &'static str {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::is_x86_feature_detected as has;

@@ -99,9 +99,18 @@ fn row_prev<'a>(prev: BatchPrev<'a>, r: usize, o: usize, a: usize) -> super::nor
     prev.map(|(s, ac)| (&s[r * o..(r + 1) * o], &ac[r * a..(r + 1) * a]))
 }
 
-/// Rows per block of the feature-major path: faer's f32 AVX-512 microkernel covers 96 rows, so
-/// whole blocks of 96 rows as the matmuls' `m` run it unmasked (~10% faster than rows as `n`).
-const BLK: usize = 96;
+/// Rows per block of the feature-major path, for faer's f32 microkernel on this CPU. AVX-512's
+/// covers 96 rows, so whole blocks of 96 rows as the matmuls' `m` run it unmasked (~10% faster
+/// than rows as `n`, on a Sapphire Rapids Xeon). AVX2's covers 24, and there any multiple of 8
+/// rows runs faster feature-major (200 rows: +9% on the arm, +5% on ball in cup, AMD EPYC Zen 1),
+/// leaving no row-major remainder to the narrow edge kernels. Either way the bits are the same.
+fn blk() -> usize {
+    if super::network::f32_isa() == "avx512" {
+        96
+    } else {
+        8
+    }
+}
 
 /// One member's buffers: a forward workspace for one chunk and its output on every row.
 struct MemberSlot {
@@ -143,7 +152,7 @@ impl ChunkWork {
             }
         }
         // Only batches of at least one block take the feature-major path.
-        let wt = (0..if cap >= BLK && model.config.precision == Precision::F32 {
+        let wt = (0..if cap >= blk() && model.config.precision == Precision::F32 {
             arch.members
         } else {
             0
@@ -203,6 +212,7 @@ impl ChunkWork {
         let (x, wt) = (&self.x, &self.wt);
         // bf16 runs row-major only (its kernels pad rows to 32, not to faer's blocks).
         let bf16 = model.config.precision == Precision::Bf16;
+        let blk = blk();
         self.slots.par_iter_mut().enumerate().for_each(|(m, slot)| {
             let p = model.net.member(m);
             for c0 in (0..n).step_by(CHUNK) {
@@ -210,7 +220,7 @@ impl ChunkWork {
                 // Whole blocks feature-major, the rest row-major; both orientations give the
                 // same bits (faer sums over k in the same order), so a row's result does not
                 // depend on which path it took.
-                let kb = if bf16 { 0 } else { len / BLK * BLK };
+                let kb = if bf16 { 0 } else { len / blk * blk };
                 if kb > 0 {
                     let cols = if mean_only { o } else { out };
                     let xc = &x[c0 * in_dim..(c0 + kb) * in_dim];
@@ -260,7 +270,7 @@ impl ChunkWork {
 }
 
 /// Feature-major forward pass of one member on `k` rows of `x (k × in_dim, row-major)`, `k` a
-/// multiple of [`BLK`]: the hidden layers into `slot.cacts`, then the first `cols` outputs of the
+/// multiple of [`blk`]: the hidden layers into `slot.cacts`, then the first `cols` outputs of the
 /// last layer, without bias, into `slot.cout (k × cols, column-major)`.
 fn forward_cm(
     layout: &[LayerLayout],
