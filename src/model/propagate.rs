@@ -116,8 +116,8 @@ fn blk() -> usize {
 struct MemberSlot {
     mw: MemberWork,
     /// Feature-major (column-major `rows × features`) input, hidden activations and output of
-    /// up to `CHUNK` rows, 64-byte aligned: every 96-row column then starts on a cache line, so
-    /// the microkernel's vector loads and stores each touch one line.
+    /// up to `CHUNK` rows, 64-byte aligned: with AVX-512's 96-row blocks every column then starts
+    /// on a cache line, so the microkernel's vector loads and stores each touch one line.
     cx: Aligned<f32>,
     cacts: Vec<Aligned<f32>>,
     cout: Aligned<f32>,
