@@ -104,6 +104,7 @@ fn row_prev<'a>(prev: BatchPrev<'a>, r: usize, o: usize, a: usize) -> super::nor
 /// than rows as `n`, on a Sapphire Rapids Xeon). AVX2's covers 24, and there any multiple of 8
 /// rows runs faster feature-major (200 rows: +9% on the arm, +5% on ball in cup, AMD EPYC Zen 1),
 /// leaving no row-major remainder to the narrow edge kernels. Either way the bits are the same.
+/// Batches of fewer than [`FM_MIN`] rows stay row-major.
 fn blk() -> usize {
     if super::network::f32_isa() == "avx512" {
         96
@@ -111,6 +112,10 @@ fn blk() -> usize {
         8
     }
 }
+
+/// Rows a batch needs for the feature-major path (and its transposed weights): smaller ones,
+/// as when early-terminating rollouts drain a population, measured faster row-major.
+const FM_MIN: usize = 96;
 
 /// One member's buffers: a forward workspace for one chunk and its output on every row.
 struct MemberSlot {
@@ -151,8 +156,8 @@ impl ChunkWork {
                 *s += v;
             }
         }
-        // Only batches of at least one block take the feature-major path.
-        let wt = (0..if cap >= blk() && model.config.precision == Precision::F32 {
+        // Only batches of at least FM_MIN rows take the feature-major path.
+        let wt = (0..if cap >= FM_MIN && model.config.precision == Precision::F32 {
             arch.members
         } else {
             0
@@ -220,7 +225,7 @@ impl ChunkWork {
                 // Whole blocks feature-major, the rest row-major; both orientations give the
                 // same bits (faer sums over k in the same order), so a row's result does not
                 // depend on which path it took.
-                let kb = if bf16 { 0 } else { len / blk * blk };
+                let kb = if bf16 || len < FM_MIN { 0 } else { len / blk * blk };
                 if kb > 0 {
                     let cols = if mean_only { o } else { out };
                     let xc = &x[c0 * in_dim..(c0 + kb) * in_dim];
