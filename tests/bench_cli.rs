@@ -52,16 +52,31 @@ fn bench_train_names_the_dispatched_path() {
         }
         let o = c.output().expect("run mbns");
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let (mut kernel, mut step) = (String::new(), f64::NAN);
+        let (mut kernel, mut step, mut peak, mut fraction) = (String::new(), f64::NAN, f64::NAN, f64::NAN);
         for line in String::from_utf8(o.stdout).expect("utf-8").lines() {
             let v: serde_json::Value = serde_json::from_str(line).expect("JSON line");
-            match v["name"].as_str() {
-                Some("kernel") => kernel = v["value"].as_str().expect("path").to_string(),
-                Some("redundant_arm.train_step_ms") => step = v["value"].as_f64().expect("ms"),
+            let name = v["name"].as_str().unwrap_or_default();
+            match name {
+                "kernel" => kernel = v["value"].as_str().expect("path").to_string(),
+                "redundant_arm.train_step_ms" => step = v["value"].as_f64().expect("ms"),
+                "redundant_arm.train_peak_fraction" => fraction = v["value"].as_f64().expect("fraction"),
+                // The denominator: the fastest of short repeats of the FMA loop, named so.
+                _ if name.starts_with("peak.") && name.ends_with("t_gflops_best") => {
+                    peak = v["value"].as_f64().expect("GFLOP/s")
+                }
                 _ => {}
             }
         }
         assert!(step.is_finite() && step > 0.0, "{precision}: step {step}");
+        // x86-64 has a peak path for every precision (AVX2 at least on this project's CPUs).
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            assert!(peak.is_finite() && peak > 0.0, "{precision}: peak {peak}");
+            assert!(
+                fraction.is_finite() && fraction > 0.0,
+                "{precision}: fraction {fraction}"
+            );
+        }
         (kernel, step)
     };
     use mbns::model::Precision;

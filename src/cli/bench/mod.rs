@@ -88,7 +88,7 @@ fn emit(lines: &[Line], json: bool) {
 
 /// The peak path that bounds `precision`'s kernels on this CPU, and its GFLOP/s on all pool
 /// threads per wall and per CPU second (measured now, so that the fraction compares like with
-/// like on a shared machine).
+/// like on a shared machine; the fastest of short repeats).
 fn kernel_peak(precision: Precision) -> Option<(PeakPath, f64, Option<f64>)> {
     let order: &[PeakPath] = match precision {
         Precision::F32 => &[PeakPath::F32Avx512, PeakPath::F32Avx2],
@@ -96,7 +96,8 @@ fn kernel_peak(precision: Precision) -> Option<(PeakPath, f64, Option<f64>)> {
         Precision::Bf16 => &[PeakPath::Bf16Amx, PeakPath::F32Avx512, PeakPath::F32Avx2],
     };
     let path = order.iter().copied().find(|p| p.available())?;
-    measure(path, rayon::current_num_threads(), 0.05, 5).map(|p| (path, p.gflops, p.gflops_per_cpu))
+    // Short repeats, the fastest kept: the denominator must not catch a slow moment.
+    measure(path, rayon::current_num_threads(), 0.03, 9).map(|p| (path, p.gflops_best, p.gflops_per_cpu_best))
 }
 
 /// The kernel path line and the peak it is measured against.
@@ -111,13 +112,13 @@ fn kernel_lines(precision: Precision) -> (Vec<Line>, Option<f64>, Option<f64>) {
     let t = rayon::current_num_threads();
     if let Some((path, g, gc)) = peak {
         out.push(Line::num(
-            format!("peak.{}.{t}t_gflops", path.name()),
+            format!("peak.{}.{t}t_gflops_best", path.name()),
             g,
             "GFLOP/s",
         ));
         if let Some(gc) = gc {
             out.push(Line::num(
-                format!("peak.{}.{t}t_gflops_per_cpu", path.name()),
+                format!("peak.{}.{t}t_gflops_per_cpu_best", path.name()),
                 gc,
                 "GFLOP/s",
             ));
@@ -377,6 +378,11 @@ fn bench_peak(repeats: usize) -> Vec<Line> {
                         "GFLOP/s",
                     ));
                 }
+                out.push(Line::num(
+                    format!("peak.{}.{t}t_gflops_best", p.path),
+                    p.gflops_best,
+                    "GFLOP/s",
+                ));
             }
         }
     }

@@ -163,6 +163,11 @@ pub struct Peak {
     /// count: the limit with the cores to itself, which other processes' load does not lower
     /// (if the OS reports thread CPU time).
     pub gflops_per_cpu: Option<f64>,
+    /// The fastest repeat, wall and per on-CPU second: the limit for fractions of peak, since
+    /// other load on a shared host only ever slows a repeat (a median taken in a slow moment
+    /// made a kernel look faster than the machine).
+    pub gflops_best: f64,
+    pub gflops_per_cpu_best: Option<f64>,
 }
 
 /// Measures `path` on `threads` threads (each running the loop for about `secs`), `repeats`
@@ -221,15 +226,15 @@ pub fn measure(path: PeakPath, threads: usize, secs: f64, repeats: usize) -> Opt
             v.sort_by(f64::total_cmp);
             v.get(v.len() / 2).copied()
         };
+        let all_cpu = cpu_rates.len() == repeats.max(1);
+        let best = |v: &[f64]| v.iter().copied().fold(f64::NAN, f64::max);
         Some(Peak {
             path: path.name(),
             threads,
+            gflops_best: best(&rates),
+            gflops_per_cpu_best: all_cpu.then(|| best(&cpu_rates)),
             gflops: med(&mut rates).unwrap_or(f64::NAN),
-            gflops_per_cpu: if cpu_rates.len() == repeats.max(1) {
-                med(&mut cpu_rates)
-            } else {
-                None
-            },
+            gflops_per_cpu: if all_cpu { med(&mut cpu_rates) } else { None },
         })
     }
     #[cfg(not(target_arch = "x86_64"))]

@@ -27,6 +27,7 @@ use super::plots::{self, Panel, Series, Style};
 use super::sweep::{CellResult, SweepInfo, read_result};
 use crate::data::npz::write_atomic;
 use crate::eval::Stats;
+use crate::model::kernels::bf16::Bf16Path;
 use crate::{Error, Result};
 
 /// What `report` found and wrote.
@@ -49,8 +50,8 @@ pub struct ReportOutcome {
 /// in different orders: a grid whose cells ran on both mixes two sets of numbers.
 pub fn kernel_warning(cells: &[CellResult]) -> Option<String> {
     let mut bf16: BTreeMap<&str, usize> = BTreeMap::new();
-    for c in cells.iter().filter(|c| c.kernel.starts_with("bf16_")) {
-        *bf16.entry(c.kernel.as_str()).or_default() += 1;
+    for path in cells.iter().filter_map(|c| Bf16Path::from_name(&c.kernel)) {
+        *bf16.entry(path.name()).or_default() += 1;
     }
     if bf16.len() < 2 {
         return None;

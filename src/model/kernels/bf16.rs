@@ -360,6 +360,12 @@ impl Bf16Path {
             Self::Portable => "bf16_portable",
         }
     }
+
+    /// The path [`Bf16Path::name`] names, if `name` is one (a recorded kernel field may also
+    /// name an f32 path, or be empty in files written before it existed).
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::Amx, Self::Portable].into_iter().find(|p| p.name() == name)
+    }
 }
 
 /// What happens to each stored element of the product: `c = relu?(c + bias[j])`.
@@ -847,6 +853,16 @@ mod tests {
     use rand::RngExt;
 
     #[test]
+    fn path_names_read_back() {
+        for p in [Bf16Path::Amx, Bf16Path::Portable] {
+            assert_eq!(Bf16Path::from_name(p.name()), Some(p));
+        }
+        for other in ["", "faer_f32_avx2", "bf16_", "bf16_AMX"] {
+            assert_eq!(Bf16Path::from_name(other), None, "{other:?}");
+        }
+    }
+
+    #[test]
     fn rounding_is_nearest_even() {
         assert_eq!(to_bf16(1.0), 0x3f80);
         assert_eq!(from_bf16(to_bf16(1.0 + 1.0 / 256.0)), 1.0);
@@ -1049,19 +1065,31 @@ mod speed {
         t.s as f64 + t.ns as f64 * 1e-9
     }
 
-    /// `cargo test --release --lib kernels::bf16::speed -- --ignored --nocapture`
+    /// `cargo test --release --lib kernels::bf16::speed -- --ignored --nocapture`: each bf16
+    /// path this CPU runs, and the f32 path (faer, called as `model::network` calls it), on the
+    /// shapes of a training step (`n = 512`, both environments' input and output widths) and of
+    /// a rollout (`n = 200`). Compare with the single-thread peak of `mbns bench peak`.
     #[test]
     #[ignore]
     fn gemm_gflops() {
-        for (rows, cols, inner, bias) in [
-            (512, 500, 500, true),
-            (512, 500, 500, false),
-            (500, 500, 512, false),
-            (512, 500, 42, true),
-            (512, 500, 44, false),
-            (200, 500, 500, true),
-            (200, 500, 42, true),
-            (200, 22, 500, false),
+        use crate::model::network::{view, view_mut};
+        use faer::{Accum, Par, linalg::matmul::matmul};
+        // (rows, cols, inner, bias + ReLU, A transposed as in a weight gradient)
+        for (rows, cols, inner, bias, at) in [
+            (512, 500, 500, true, false),
+            (512, 500, 500, false, false),
+            (500, 500, 512, false, true),
+            (512, 500, 42, true, false),
+            (512, 500, 44, false, false),
+            (512, 44, 500, false, false),
+            (500, 44, 512, false, true),
+            (512, 500, 9, true, false),
+            (512, 12, 500, false, false),
+            (500, 12, 512, false, true),
+            (512, 500, 12, false, false),
+            (200, 500, 500, true, false),
+            (200, 500, 42, true, false),
+            (200, 22, 500, false, false),
         ] {
             let (mp, kp, np) = (pad(rows), pad(inner), pad(cols));
             let mut ap = Panel::zeroed(mp * kp / 2);
@@ -1084,21 +1112,49 @@ mod speed {
                 bias: bias.then_some(&bv[..]),
                 relu: bias,
             };
-            for path in paths() {
+            let (fa, fb) = (vec![1.0f32; rows * inner], vec![0.5f32; inner * cols]);
+            let f32_gemm = |c: &mut [f32]| {
+                let a = if at {
+                    view(&fa, inner, rows).transpose()
+                } else {
+                    view(&fa, rows, inner)
+                };
+                matmul(
+                    view_mut(c, rows, cols),
+                    Accum::Replace,
+                    a,
+                    view(&fb, inner, cols),
+                    1.0f32,
+                    Par::Seq,
+                );
+                crate::model::simd::zeroupper();
+                if bias {
+                    crate::model::simd::bias_act(c, &bv, true);
+                }
+            };
+            for path in paths().into_iter().map(Some).chain([None]) {
                 // The fastest of 20 rounds: the machines are shared, and a slow round only
                 // says something else ran.
-                let (rounds, reps) = if path == Bf16Path::Amx { (20, 20) } else { (1, 4) };
+                let (rounds, reps) = if path == Some(Bf16Path::Portable) {
+                    (3, 4)
+                } else {
+                    (20, 20)
+                };
                 let mut dt = f64::INFINITY;
                 for _ in 0..rounds {
                     let t = thread_cpu_s();
                     for _ in 0..reps {
-                        gemm(path, a, b, &mut c, s, e);
+                        match path {
+                            Some(p) => gemm(p, a, b, &mut c, s, e),
+                            None => f32_gemm(&mut c),
+                        }
                     }
                     dt = dt.min((thread_cpu_s() - t) / reps as f64);
                 }
+                let path = path.map_or("f32", Bf16Path::name);
                 let fl = 2.0 * (rows * cols * inner) as f64;
                 println!(
-                    "{path:?} {rows}x{cols}x{inner} bias={bias}: {:.1} us, {:.0} GFLOP/s (unpadded)",
+                    "{path} {rows}x{cols}x{inner} bias={bias} at={at}: {:.1} us, {:.1} GFLOP/s (unpadded)",
                     dt * 1e6,
                     fl / dt / 1e9
                 );
