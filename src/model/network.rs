@@ -331,6 +331,9 @@ pub struct Bf16Work {
     /// layer's packed weights are kept in `wv` after their first use.
     pub fixed_weights: bool,
     wv: Vec<Panel>,
+    /// With fixed weights on the portable path: each layer's packed weights widened back to
+    /// f32 once (re-widening them for every product was 8 % of a bf16 rollout).
+    wide: Vec<Vec<f32>>,
 }
 
 impl Default for Bf16Work {
@@ -342,6 +345,7 @@ impl Default for Bf16Work {
             acts: vec![],
             fixed_weights: false,
             wv: vec![],
+            wide: vec![],
         }
     }
 }
@@ -383,6 +387,7 @@ fn matmul_bf16(
         acts,
         fixed_weights,
         wv,
+        wide,
     } = bf;
     let need = from.into_iter().chain(to).max().map_or(0, |i| i + 1);
     if acts.len() < need {
@@ -410,6 +415,14 @@ fn matmul_bf16(
         None => None,
     };
     let w = &p[l.w..l.b];
+    let shape = bf16::Shape {
+        m: mp,
+        n: np,
+        k: kp,
+        rows: n,
+        cols,
+        ldc: cols,
+    };
     let b: &[u32] = if *fixed_weights {
         if wv.len() <= idx {
             wv.resize_with(idx + 1, Panel::default);
@@ -418,19 +431,21 @@ fn matmul_bf16(
             wv[idx] = Panel::zeroed(kp / 2 * np);
             bf16::pack_b(w, l.fan_in, cols, l.fan_out, &mut wv[idx][..], kp, np);
         }
+        if *path == Bf16Path::Portable {
+            if wide.len() <= idx {
+                wide.resize_with(idx + 1, Vec::new);
+            }
+            if wide[idx].is_empty() {
+                wide[idx] = bf16::widen_b_panel(&wv[idx][..], &shape);
+            }
+            bf16::gemm_into_widened(a_panel, &wide[idx], dst, shape, epi, out_panel);
+            return;
+        }
         &wv[idx][..]
     } else {
         pb.grow(kp / 2 * np);
         bf16::pack_b(w, l.fan_in, cols, l.fan_out, &mut pb[..], kp, np);
         &pb[..]
-    };
-    let shape = bf16::Shape {
-        m: mp,
-        n: np,
-        k: kp,
-        rows: n,
-        cols,
-        ldc: cols,
     };
     bf16::gemm_into(*path, a_panel, b, dst, shape, epi, out_panel);
 }
@@ -753,6 +768,49 @@ mod tests {
         assert_eq!(a.member_len(), 42 + 32 + 24 + 6);
         assert_eq!(a.n_params(), 3 * a.member_len());
         assert_eq!(a.macs_per_row(), 35 + 28 + 24);
+    }
+
+    /// Weights packed (and, on the portable path, widened) once for a propagation give the bits
+    /// of packing them for every product: whole forward passes and the mean head's columns, on
+    /// every bf16 path this CPU has, over calls with different row counts.
+    #[test]
+    fn fixed_bf16_weights_give_the_bits_of_packing_every_time() {
+        use rand::RngExt;
+        let arch = Arch {
+            members: 1,
+            in_dim: 42,
+            hidden: vec![100, 70],
+            out_dim: 44,
+        };
+        let e = Ensemble::init(arch.clone(), &mut [crate::rng::task_rng(5, 0)]);
+        let cap = 75;
+        let mut r = crate::rng::rng(6);
+        let x: Vec<f32> = (0..cap * arch.in_dim)
+            .map(|_| r.random_range(-2.0f32..2.0))
+            .collect();
+        for path in bf16::paths() {
+            let work = |fixed: bool| {
+                let mut w = MemberWork::new(&arch, cap);
+                w.precision = Precision::Bf16;
+                w.bf = Bf16Work::with_path(path);
+                w.bf.fixed_weights = fixed;
+                w
+            };
+            let (mut once, mut every) = (work(true), work(false));
+            for n in [75, 5, 33, 75] {
+                forward_member(&e.layout, &e.params, &x, n, &mut once);
+                forward_member(&e.layout, &e.params, &x, n, &mut every);
+                let o = n * arch.out_dim;
+                assert_eq!(once.out[..o], every.out[..o], "{path:?} forward, {n} rows");
+                let (mut h1, mut h2) = (vec![0.0; n * 22], vec![0.0; n * 22]);
+                forward_hidden(&e.layout, &e.params, &x, n, &mut once);
+                head_cols_bf16(&e.layout, &e.params, &x, n, &mut once, 22, &mut h1);
+                forward_hidden(&e.layout, &e.params, &x, n, &mut every);
+                head_cols_bf16(&e.layout, &e.params, &x, n, &mut every, 22, &mut h2);
+                assert_eq!(h1, h2, "{path:?} mean head, {n} rows");
+                assert!(h1.iter().all(|v| v.is_finite()));
+            }
+        }
     }
 
     #[test]

@@ -388,6 +388,12 @@ pub struct Shape {
 }
 
 fn check(a: &[u16], b: &[u32], c: &[f32], s: &Shape, e: &Epilogue) {
+    check_but_b(a, c, s, e);
+    assert!(b.len() >= s.k / 2 * s.n);
+}
+
+/// [`check`] of everything but the B panel.
+fn check_but_b(a: &[u16], c: &[f32], s: &Shape, e: &Epilogue) {
     let Shape {
         m,
         n,
@@ -401,7 +407,7 @@ fn check(a: &[u16], b: &[u32], c: &[f32], s: &Shape, e: &Epilogue) {
         "unpadded {m}×{n}×{k}"
     );
     assert!(rows <= m && cols <= n && cols <= ldc);
-    assert!(a.len() >= m * k && b.len() >= k / 2 * n);
+    assert!(a.len() >= m * k);
     assert!(rows == 0 || c.len() >= (rows - 1) * ldc + cols);
     assert!(e.bias.is_none_or(|b| b.len() >= cols));
 }
@@ -463,33 +469,71 @@ thread_local! {
 /// kernels' speed (its former plain loops ran 8× slower than f32 on this project's CPUs: a CPU
 /// without AMX asking for bf16 no longer pays for it).
 fn gemm_portable(a: &[u16], b: &[u32], c: &mut [f32], s: &Shape, e: Epilogue, panel: Option<&mut [u16]>) {
-    let (rows, cols, k) = (s.rows, s.cols, s.k);
     WIDE.with_borrow_mut(|(fa, fb)| {
-        fa.resize(rows * k, 0.0);
-        fb.resize(k * cols, 0.0);
-        widen_a(a, rows, k, fa);
-        widen_b(b, k, cols, fb);
-        // Cᵀ as a column-major view: faer 0.24.4's `from_row_major_slice_with_stride_mut`
-        // builds a column-major view with the row stride as its column stride (wrong results,
-        // writes past the slice; faer-rs pull request #267, open), so the row-major C is made
-        // by transposing.
-        let ct = faer::MatMut::from_column_major_slice_with_stride_mut(
-            &mut c[..(rows - 1) * s.ldc + cols],
-            cols,
-            rows,
-            s.ldc,
-        );
-        faer::linalg::matmul::matmul(
-            ct.transpose_mut(),
-            faer::Accum::Replace,
-            faer::MatRef::from_row_major_slice(&fa[..rows * k], rows, k),
-            faer::MatRef::from_row_major_slice(&fb[..k * cols], k, cols),
-            1.0f32,
-            faer::Par::Seq,
-        );
+        fb.resize(s.k * s.cols, 0.0);
+        widen_b(b, s.k, s.cols, fb);
+        portable_product(fa, a, fb, c, s);
     });
     crate::model::simd::zeroupper();
     finish_portable(c, s, e, panel);
+}
+
+/// The B panel `b (k × n)` of `s` as the row-major `k × cols` f32 matrix the portable path
+/// multiplies: for weights that stay fixed over many products (propagation), widened once.
+pub fn widen_b_panel(b: &[u32], s: &Shape) -> Vec<f32> {
+    assert!(b.len() >= s.k / 2 * s.n && s.cols <= s.n);
+    let mut fb = vec![0.0; s.k * s.cols];
+    widen_b(b, s.k, s.cols, &mut fb);
+    fb
+}
+
+/// [`gemm_into`] on the portable path with B as [`widen_b_panel`] returns it: the same bits,
+/// without widening B on every call.
+///
+/// # Panics
+/// As [`gemm_into`], or if `fb` is not `k × cols`.
+pub fn gemm_into_widened(
+    a: &[u16],
+    fb: &[f32],
+    c: &mut [f32],
+    s: Shape,
+    e: Epilogue,
+    panel: Option<&mut [u16]>,
+) {
+    check_but_b(a, c, &s, &e);
+    assert_eq!(fb.len(), s.k * s.cols, "widened B of {}×{}", s.k, s.cols);
+    assert!(panel.as_ref().is_none_or(|p| p.len() >= pad(s.rows) * s.n));
+    if s.rows == 0 || s.cols == 0 {
+        return;
+    }
+    WIDE.with_borrow_mut(|(fa, _)| portable_product(fa, a, fb, c, &s));
+    crate::model::simd::zeroupper();
+    finish_portable(c, &s, e, panel);
+}
+
+/// `c = widen(a) @ fb` for the portable path (no epilogue), `fa` the scratch for widened A.
+fn portable_product(fa: &mut Vec<f32>, a: &[u16], fb: &[f32], c: &mut [f32], s: &Shape) {
+    let (rows, cols, k) = (s.rows, s.cols, s.k);
+    fa.resize(rows * k, 0.0);
+    widen_a(a, rows, k, fa);
+    // Cᵀ as a column-major view: faer 0.24.4's `from_row_major_slice_with_stride_mut`
+    // builds a column-major view with the row stride as its column stride (wrong results,
+    // writes past the slice; faer-rs pull request #267, open), so the row-major C is made
+    // by transposing.
+    let ct = faer::MatMut::from_column_major_slice_with_stride_mut(
+        &mut c[..(rows - 1) * s.ldc + cols],
+        cols,
+        rows,
+        s.ldc,
+    );
+    faer::linalg::matmul::matmul(
+        ct.transpose_mut(),
+        faer::Accum::Replace,
+        faer::MatRef::from_row_major_slice(&fa[..rows * k], rows, k),
+        faer::MatRef::from_row_major_slice(&fb[..k * cols], k, cols),
+        1.0f32,
+        faer::Par::Seq,
+    );
 }
 
 simd_fn! {
