@@ -39,6 +39,7 @@ def main():
     ap.add_argument("--hidden", default="500,500")
     ap.add_argument("--batch", type=int, default=512)
     ap.add_argument("--trajectories", type=int, default=50, help="test trajectories per cell")
+    ap.add_argument("--repetition", help="also print this repetition's share of the work (to extrapolate from a sample)")
     a = ap.parse_args()
     hidden = [int(h) for h in a.hidden.split(",")]
 
@@ -47,6 +48,7 @@ def main():
         cells[r["cell"]][r["horizon"]] = r
     train = defaultdict(float)
     evals = defaultdict(float)
+    share = 0.0
     for rows in cells.values():
         r = next(iter(rows.values()))
         obs, act = DIMS[r["env"]]
@@ -61,6 +63,7 @@ def main():
         n_train = max(n * 9 // 10, n - 8092)
         per_epoch = math.ceil(n_train / a.batch) * a.batch * step + (n - n_train) * fwd
         train[r["env"]] += epochs * per_epoch
+        cell = epochs * per_epoch
         # The batched prediction errors: from s_0 the whole trajectory; from every other start
         # the longest horizon that fits (20, or 1 near the end).
         if "1" in rows and "20" in rows:
@@ -68,11 +71,16 @@ def main():
             c1, c20 = int(rows["1"]["count"]) // obs, int(rows["20"]["count"]) // obs
             k = a.trajectories
             evals[r["env"]] += (c1 + 20 * (c20 - k) + 19 * k) * fwd
+            cell += (c1 + 20 * (c20 - k) + 19 * k) * fwd
+        if r["repetition"] == a.repetition:
+            share += cell
     tt, te = sum(train.values()), sum(evals.values())
     print(f"{len(cells)} cells")
     for env in sorted(train):
         print(f"  {env:24} training {train[env] / 1e12:8.1f} TFLOP   errors {evals[env] / 1e12:6.1f} TFLOP")
     print(f"  {'total':24} training {tt / 1e12:8.1f} TFLOP   errors {te / 1e12:6.1f} TFLOP")
+    if a.repetition is not None:
+        print(f"repetition {a.repetition}: {share / (tt + te):.4f} of the work")
     if a.gflops:
         s = (tt + te) / (a.gflops * 1e9)
         print(f"at {a.gflops} GFLOP/s: at least {s:.0f} s = {s / 60:.1f} min wall")
