@@ -526,8 +526,8 @@ fn cells_record_their_kernel_and_report_warns_on_mixed_bf16_paths() {
     );
 }
 
-/// `run` says when bf16 will run widened to f32 (no AMX, or `MBNS_BF16=portable`), and stays
-/// silent about it in f32 and with `--quiet`.
+/// `run` and `sweep` say when bf16 will run widened to f32 (no AMX, or `MBNS_BF16=portable`),
+/// and stay silent about it in f32 and with `--quiet`.
 #[test]
 fn bf16_without_amx_is_noted() {
     let tmp = tempfile::tempdir().unwrap();
@@ -553,5 +553,27 @@ fn bf16_without_amx_is_noted() {
     let err = run("f32", &[]);
     assert!(!err.contains(note), "{err}");
     let err = run("bf16q", &["--set", "model.precision=bf16", "--quiet"]);
+    assert!(!err.contains(note), "{err}");
+    // `sweep` too, with bf16 in one cell of a swept key only, and not without it.
+    let grid = GRID
+        .replace("repetitions = 2", "repetitions = 1")
+        .replace(
+            "inits = [\"random-actions\", \"rarph\"]",
+            "inits = [\"random-actions\"]",
+        )
+        .replace("episodes = [2, 3]", "episodes = [2]");
+    let sweep = |name: &str, swept: &str| {
+        let text = grid.replace("\"model.hidden\" = [[16, 16], [24, 24]]", swept);
+        let cfg = write_cfg(t, &format!("{name}.toml"), &text);
+        let o = common::mbns_env(
+            &["sweep", s(&cfg), "--out", s(&t.join(name))],
+            &[("MBNS_BF16", "portable")],
+        );
+        ok(&o);
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let err = sweep("swept", "\"model.precision\" = [\"f32\", \"bf16\"]");
+    assert!(err.contains(note), "{err}");
+    let err = sweep("f32only", "\"model.precision\" = [\"f32\"]");
     assert!(!err.contains(note), "{err}");
 }

@@ -104,11 +104,7 @@ pub fn sweep(a: SweepArgs, quiet: bool) -> Result<()> {
         );
         return Ok(());
     }
-    let bf16 = sw.cells.iter().any(|c| {
-        sw.cell_config(c)
-            .is_ok_and(|k| k.cfg.model.precision == crate::model::Precision::Bf16)
-    });
-    super::note_bf16_path(bf16, quiet);
+    super::note_bf16_path(sw.any_bf16, quiet);
     let bar = Bar {
         bar: progress::bar(quiet, 0, "sweep"),
         quiet,

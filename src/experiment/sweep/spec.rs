@@ -103,6 +103,8 @@ pub struct Sweep {
     pub test_ids: BTreeMap<String, String>,
     /// Every cell, in index order.
     pub cells: Vec<Cell>,
+    /// Whether some cell's model runs in bf16 (found while checking the cells' configurations).
+    pub any_bf16: bool,
 }
 
 /// Flattens nested tables of `[sweep]` (an unquoted `model.hidden = ...`) into dotted keys.
@@ -377,6 +379,7 @@ impl Sweep {
             test,
             test_ids: BTreeMap::new(),
             cells: vec![],
+            any_bf16: false,
         };
         sweep.cells = sweep.enumerate();
         // Every cell's configuration must check (a budget against loop.real_budget, an env
@@ -390,8 +393,10 @@ impl Sweep {
                 c.episodes,
                 format!("{:?}", c.extras),
             );
+            // The key holds everything a configuration depends on but the seed.
             if seen.insert(key) {
-                sweep.cell_config(c)?;
+                let k = sweep.cell_config(c)?;
+                sweep.any_bf16 |= k.cfg.model.precision == crate::model::Precision::Bf16;
             }
         }
         if sweep.methods.iter().any(|m| m.method.is_model_based()) {

@@ -387,13 +387,13 @@ pub struct Shape {
     pub ldc: usize,
 }
 
-fn check(a: &[u16], b: &[u32], c: &[f32], s: &Shape, e: &Epilogue) {
-    check_but_b(a, c, s, e);
+fn check(a: &[u16], b: &[u32], c: &[f32], s: &Shape, e: &Epilogue, panel: Option<&[u16]>) {
+    check_but_b(a, c, s, e, panel);
     assert!(b.len() >= s.k / 2 * s.n);
 }
 
-/// [`check`] of everything but the B panel.
-fn check_but_b(a: &[u16], c: &[f32], s: &Shape, e: &Epilogue) {
+/// [`check`] of everything but the B panel (`panel`: the stored values' bf16 copy, if any).
+fn check_but_b(a: &[u16], c: &[f32], s: &Shape, e: &Epilogue, panel: Option<&[u16]>) {
     let Shape {
         m,
         n,
@@ -410,6 +410,7 @@ fn check_but_b(a: &[u16], c: &[f32], s: &Shape, e: &Epilogue) {
     assert!(a.len() >= m * k);
     assert!(rows == 0 || c.len() >= (rows - 1) * ldc + cols);
     assert!(e.bias.is_none_or(|b| b.len() >= cols));
+    assert!(panel.is_none_or(|p| p.len() >= pad(rows) * n));
 }
 
 /// `c[..rows, ..cols] = epilogue(a @ b)` on `path`, accumulated in f32, for `a` an A panel
@@ -437,8 +438,7 @@ pub fn gemm_into(
     e: Epilogue,
     panel: Option<&mut [u16]>,
 ) {
-    check(a, b, c, &s, &e);
-    assert!(panel.as_ref().is_none_or(|p| p.len() >= pad(s.rows) * s.n));
+    check(a, b, c, &s, &e, panel.as_deref());
     if s.rows == 0 || s.cols == 0 {
         return;
     }
@@ -474,7 +474,6 @@ fn gemm_portable(a: &[u16], b: &[u32], c: &mut [f32], s: &Shape, e: Epilogue, pa
         widen_b(b, s.k, s.cols, fb);
         portable_product(fa, a, fb, c, s);
     });
-    crate::model::simd::zeroupper();
     finish_portable(c, s, e, panel);
 }
 
@@ -500,18 +499,17 @@ pub fn gemm_into_widened(
     e: Epilogue,
     panel: Option<&mut [u16]>,
 ) {
-    check_but_b(a, c, &s, &e);
+    check_but_b(a, c, &s, &e, panel.as_deref());
     assert_eq!(fb.len(), s.k * s.cols, "widened B of {}×{}", s.k, s.cols);
-    assert!(panel.as_ref().is_none_or(|p| p.len() >= pad(s.rows) * s.n));
     if s.rows == 0 || s.cols == 0 {
         return;
     }
     WIDE.with_borrow_mut(|(fa, _)| portable_product(fa, a, fb, c, &s));
-    crate::model::simd::zeroupper();
     finish_portable(c, &s, e, panel);
 }
 
-/// `c = widen(a) @ fb` for the portable path (no epilogue), `fa` the scratch for widened A.
+/// `c = widen(a) @ fb` for the portable path (no epilogue), `fa` the scratch for widened A;
+/// leaves the upper vector state clean for the epilogue.
 fn portable_product(fa: &mut Vec<f32>, a: &[u16], fb: &[f32], c: &mut [f32], s: &Shape) {
     let (rows, cols, k) = (s.rows, s.cols, s.k);
     fa.resize(rows * k, 0.0);
@@ -534,6 +532,7 @@ fn portable_product(fa: &mut Vec<f32>, a: &[u16], fb: &[f32], c: &mut [f32], s: 
         1.0f32,
         faer::Par::Seq,
     );
+    crate::model::simd::zeroupper();
 }
 
 simd_fn! {
