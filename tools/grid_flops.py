@@ -87,4 +87,17 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    def fail(msg):
+        print(f"grid_flops: {msg}", file=sys.stderr)
+        sys.exit(2)
+
+    try:
+        main()
+    except OSError as e:
+        fail(e)
+    except KeyError as e:
+        fail(f"not a sweep's results.csv (from `mbns report`), or an environment it does not know: {e}")
+    except ValueError as e:
+        fail(f"not a sweep's results.csv (from `mbns report`): {e}")
